@@ -1,0 +1,1 @@
+"""sldseg's user-facing layer: the command line and the viser server over `core`."""

@@ -1,0 +1,98 @@
+"""The ``sldseg`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from pathlib import Path
+
+from core.params import Params, ParamsError
+
+ASSETS = Path(__file__).resolve().parent.parent / "assets"
+DEMO_CLOUD = ASSETS / "scans" / "scanned_panel_with_hole.ply"
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``sldseg`` console script; returns the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s: %(message)s")
+    try:
+        return int(args.run(args))
+    except (ValueError, OSError) as exc:  # our typed errors are ValueErrors with clear messages
+        print(f"sldseg {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="sldseg", description=__doc__)
+    commands = parser.add_subparsers(dest="command", required=True)
+    _add_slds_parser(commands)
+    return parser
+
+
+def add_sld_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of SLD generation, shared by every command that makes SLDs."""
+    defaults = Params()
+    parser.add_argument("--radius", type=float, default=defaults.radius, metavar="M",
+                        help=f"SLD radius μ in metres (default {defaults.radius})")
+    parser.add_argument("--n-min", type=int, default=defaults.n_min,
+                        help=f"fewest points behind an SLD (default {defaults.n_min})")
+    parser.add_argument("--min-planarity", type=float, default=defaults.min_planarity,
+                        help=f"smallest eigenvalue ratio λ_mid/λ_min of a planar group (default {defaults.min_planarity})")
+    parser.add_argument("--seed", type=int, default=defaults.seed, help="seed of the seed-point choice (default 0)")
+
+
+def params_from_args(args: argparse.Namespace) -> Params:
+    try:
+        return Params(radius=args.radius, n_min=args.n_min, min_planarity=args.min_planarity, seed=args.seed)
+    except ParamsError as exc:
+        raise ParamsError(f"bad parameter: {exc}") from None
+
+
+def _add_slds_parser(commands) -> None:
+    p = commands.add_parser("slds", help="reduce a cloud to Scale-Like Discs and print a summary",
+                            description="Reduce a point cloud to Scale-Like Discs (paper section 2.2).")
+    p.add_argument("cloud", nargs="?", type=Path, default=DEMO_CLOUD,
+                   help="point cloud or mesh file (PLY, PCD, OBJ, STL, XYZ/XYZN/PTS/TXT, NPY/NPZ, LAS/LAZ); "
+                        "default: the bundled scanned panel")
+    add_sld_arguments(p)
+    p.add_argument("--out", type=Path, action="append", default=[], metavar="FILE",
+                   help="write the SLDs to FILE: .npz (all fields) or .ply (disc mesh); may be repeated")
+    p.set_defaults(run=_run_slds)
+
+
+def _run_slds(args: argparse.Namespace) -> int:
+    from core.cloud import load_cloud
+    from core.sld import generate_slds
+    from core.sld_io import save_slds
+
+    params = params_from_args(args)
+    for out in args.out:
+        if out.suffix.lower() not in (".npz", ".ply"):
+            raise ValueError(f"{out}: unknown SLD file type {out.suffix!r}; use .npz or .ply")
+    t0 = time.perf_counter()
+    cloud = load_cloud(args.cloud, n_min=params.n_min)
+    t1 = time.perf_counter()
+    slds = generate_slds(cloud.points, cloud.normals, params)
+    t2 = time.perf_counter()
+    n = len(cloud.points)
+    print(f"cloud             {args.cloud}")
+    print(f"points            {n}" + (f" ({cloud.n_dropped} non-finite rows dropped)" if cloud.n_dropped else ""))
+    print(f"point normals     {'from the file' if cloud.normals is not None else 'none (signs made consistent)'}")
+    print(f"radius μ          {params.radius * 1000:.1f} mm (voxel {params.voxel_size * 1000:.1f} mm)")
+    print(f"SLDs              {len(slds)}")
+    print(f"unregistered      {slds.n_unregistered} ({100.0 * slds.n_unregistered / n:.2f}% of points)")
+    print(f"planarity rejects {slds.n_planarity_rejects}")
+    print(f"too-few rejects   {slds.n_too_few_rejects} (groups under n_min = {params.n_min})")
+    print(f"time              load {t1 - t0:.2f} s, SLDs {t2 - t1:.2f} s")
+    for out in args.out:
+        save_slds(slds, out)
+        print(f"wrote             {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

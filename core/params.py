@@ -1,0 +1,100 @@
+"""Segmentation parameters: the paper's Table 1, in SI units.
+
+Table 1 gives millimetres and degrees; everything here is metres and radians.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+#: Table 1's joint thresholds in degrees, joints 1 to 6.
+TABLE1_TAU_Q_DEG: tuple[float, ...] = (9.0, 10.0, 13.0, 20.0, 20.0, 120.0)
+
+
+class ParamsError(ValueError):
+    """A parameter value that makes no sense (negative radius, wrong length, ...)."""
+
+
+@dataclass(frozen=True)
+class Params:
+    """Parameters of SLD generation and map segmentation.
+
+    Defaults are the paper's Table 1. Angles are radians, lengths metres.
+    """
+
+    radius: float = 0.040
+    """μ, the SLD radius (m). Also the search radius of a point group."""
+    n_min: int = 8
+    """Fewest points a point group needs to become an SLD."""
+    tau_theta: float = math.radians(5.0)
+    """τθ, largest angle between the normals of connected SLDs (rad)."""
+    tau_d: float = 0.200
+    """τd, largest distance between the centres of connected SLDs (m)."""
+    tau_p: float = 0.050
+    """τp, largest mean centre-to-plane distance of connected SLDs (m), equation 16."""
+    tau_q: tuple[float, ...] = tuple(math.radians(d) for d in TABLE1_TAU_Q_DEG)
+    """τq, largest per-joint angle difference of connected SLDs (rad), joints 1 to 6."""
+    min_planarity: float = 4.0
+    """Smallest ratio λ_mid / λ_min of a point group's covariance eigenvalues for the
+    group to count as planar (section 2.2); λ_max / λ_min is then larger still. A group
+    centred on a 90° edge has a ratio of about 3.6, so 4 rejects it; real scans of thin
+    steel plates need a value this low to keep their coverage."""
+    plane_tolerance: float | None = None
+    """Largest distance (m) from an SLD's plane at which a point is registered to it;
+    None means μ, as the paper states."""
+    seed_attempts: int = 3
+    """Seed points tried in one voxel before it is left without an SLD."""
+    seed: int = 0
+    """Seed of the random choice of seed points: same input and seed give the same SLDs."""
+
+    # Derived, not set by callers.
+    voxel_size: float = field(init=False)
+    """Voxel edge (m): μ / √3, the largest voxel the paper's rule μ ≥ √3 × voxel allows."""
+
+    def __post_init__(self) -> None:
+        _check_positive("radius", self.radius)
+        if not isinstance(self.n_min, (int, np.integer)) or self.n_min < 3:
+            raise ParamsError(f"n_min must be an integer of at least 3 (PCA needs 3 points), got {self.n_min!r}")
+        _check_positive("tau_theta", self.tau_theta)
+        if self.tau_theta > math.pi:
+            raise ParamsError(f"tau_theta is an angle in radians up to pi, got {self.tau_theta!r}")
+        _check_positive("tau_d", self.tau_d)
+        _check_positive("tau_p", self.tau_p)
+        tau_q = tuple(float(t) for t in np.asarray(self.tau_q, dtype=float).ravel())
+        if len(tau_q) != 6:
+            raise ParamsError(f"tau_q needs one threshold per joint (6), got {len(tau_q)}: {self.tau_q!r}")
+        for k, t in enumerate(tau_q, start=1):
+            _check_positive(f"tau_q[joint {k}]", t)
+        object.__setattr__(self, "tau_q", tau_q)
+        _check_positive("min_planarity", self.min_planarity)
+        if self.min_planarity < 1.0:
+            raise ParamsError(f"min_planarity is a ratio λ_mid/λ_min and must be at least 1, got {self.min_planarity!r}")
+        if self.plane_tolerance is not None:
+            _check_positive("plane_tolerance", self.plane_tolerance)
+        if not isinstance(self.seed_attempts, (int, np.integer)) or self.seed_attempts < 1:
+            raise ParamsError(f"seed_attempts must be a positive integer, got {self.seed_attempts!r}")
+        if not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise ParamsError(f"seed must be a non-negative integer, got {self.seed!r}")
+        object.__setattr__(self, "voxel_size", self.radius / math.sqrt(3.0))
+
+    @property
+    def registration_tolerance(self) -> float:
+        """Distance from the plane (m) within which points register to an SLD."""
+        return self.radius if self.plane_tolerance is None else self.plane_tolerance
+
+    @property
+    def tau_q_deg(self) -> tuple[float, ...]:
+        """τq in degrees, for display."""
+        return tuple(math.degrees(t) for t in self.tau_q)
+
+
+def _check_positive(name: str, value: object) -> None:
+    try:
+        v = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise ParamsError(f"{name} must be a number, got {value!r}") from None
+    if not math.isfinite(v) or v <= 0.0:
+        raise ParamsError(f"{name} must be a positive finite number, got {value!r}")
