@@ -1,0 +1,473 @@
+"""Load a scan file into a `Cloud`: points (n, 3) and optional unit normals (n, 3), float64.
+
+Coordinates are kept as stored (metres for our scans) and in full float64 precision.
+
+Readers:
+
+- PLY, PCD, STL: open3d (``o3d.io.read_point_cloud`` / ``read_triangle_mesh``). Their headers are
+  checked here first, because for a truncated file open3d returns arrays of the declared size
+  filled partly with garbage instead of failing.
+- OBJ: a small parser here (``v`` and ``f`` lines), because open3d's OBJ reader rounds coordinates
+  to float32, drops vertices no face uses and cannot read a vertex-only OBJ. ``vn`` is ignored.
+- Text (``.xyz .xyzn .pts .txt``), ``.npy``, ``.npz``: numpy.
+- LAS/LAZ: laspy (LAZ through lazrs); scaled coordinates as float64.
+
+Normals, in order of preference: those stored in the file, else (meshes) area-weighted vertex
+normals of the faces, whose winding (counter-clockwise seen from outside) gives the direction,
+else None. Text and 2-D arrays carry normals in columns 4-6 (``.xyzn``: always; otherwise only when
+nearly all those rows are unit vectors, since ``.pts`` often holds intensity and RGB there).
+
+Normals policy: rows are normalised. A row of zero length or with NaN/inf (or a mesh vertex used by
+no face) is invalid: if more than 1 % of rows are invalid the normals are dropped (None) with a
+logged warning, else the invalid rows are set to (0, 0, 0), meaning "unknown", also with a warning.
+So a `Cloud`'s normal rows are unit or exactly zero.
+
+Rows whose point has NaN/inf are dropped (counted in ``n_dropped``, logged). Every problem with the
+input raises `CloudError`, whose message names the file and the problem.
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+import os
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+#: Formats by file extension (lower case).
+FORMATS: dict[str, str] = {
+    ".ply": "ply", ".pcd": "pcd", ".obj": "obj", ".stl": "stl",
+    ".xyz": "xyz", ".xyzn": "xyzn", ".pts": "pts", ".txt": "txt",
+    ".npy": "npy", ".npz": "npz", ".las": "las", ".laz": "laz",
+}
+_MAX_BAD_NORMALS = 0.01  # fraction of invalid normal rows above which normals are dropped
+_UNIT_TOL = 0.01  # |‖n‖ - 1| below which a text row's columns 4-6 count as a unit vector
+_UNIT_FRACTION = 0.99  # fraction of unit rows for columns 4-6 to count as normals
+
+
+class CloudError(ValueError):
+    """A cloud file that cannot be loaded; the message names the file and the problem."""
+
+
+@dataclass(frozen=True, eq=False)
+class Cloud:
+    """A loaded point cloud. Arrays are read-only."""
+
+    points: np.ndarray
+    """(n, 3) float64 point coordinates, units as stored in the file (metres for our scans)."""
+    normals: np.ndarray | None
+    """(n, 3) float64 unit normals (zero rows: unknown), or None when the file gives none."""
+    path: Path
+    """The file the cloud came from."""
+    source_format: str
+    """Format read, e.g. ``"ply"``, ``"stl"``, ``"pts"``, ``"laz"``."""
+    n_dropped: int = 0
+    """Rows dropped because their coordinates were NaN or infinite."""
+    normals_from: str | None = None
+    """Where the normals came from: ``"file"``, ``"faces"`` (mesh winding) or None."""
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+
+def load_cloud(path: str | os.PathLike, n_min: int = 8) -> Cloud:
+    """Read a point cloud or mesh file (see the module docstring for formats).
+
+    ``n_min`` is the fewest finite points accepted (`core.params.Params.n_min`).
+    Raises `CloudError` for a missing, unknown, unreadable, truncated, empty or degenerate file.
+    """
+    path = Path(path)
+    fmt = FORMATS.get(path.suffix.lower())
+    if fmt is None:
+        known = " ".join(sorted(FORMATS))
+        raise CloudError(f"{path}: unknown file extension {path.suffix or '(none)'!r}; known: {known}")
+    if not path.exists():
+        raise CloudError(f"{path}: file not found")
+    if not path.is_file():
+        raise CloudError(f"{path}: not a file")
+    if path.stat().st_size == 0:
+        raise CloudError(f"{path}: empty file (0 bytes)")
+    try:
+        points, normals, faces = _READERS[fmt](path, fmt)
+    except CloudError:
+        raise
+    except Exception as e:  # any reader failure is the file's problem, reported as such
+        raise CloudError(f"{path}: cannot read {fmt.upper()} file: {e}") from e
+    return _finish(path, fmt, points, normals, faces, n_min)
+
+
+def _finish(path, fmt, points, normals, faces, n_min) -> Cloud:
+    """Validate raw arrays, derive mesh normals, drop non-finite rows, build the Cloud."""
+    points = np.array(points, dtype=np.float64).reshape(-1, 3)  # a copy: open3d arrays are views
+    n = len(points)
+    if n == 0:
+        raise CloudError(f"{path}: empty cloud, the file holds no points")
+    normals_from = None if normals is None else "file"
+    if normals is None and faces is not None and len(faces):
+        normals, normals_from = _vertex_normals(path, points, faces), "faces"
+    finite = np.isfinite(points).all(axis=1)
+    n_dropped = int(n - finite.sum())
+    if n_dropped == n:
+        raise CloudError(f"{path}: all {n} points are NaN or infinite")
+    if n_dropped:
+        log.warning("%s: dropped %d of %d points with NaN or infinite coordinates", path, n_dropped, n)
+        points = points[finite]
+        normals = None if normals is None else normals[finite]
+    if normals is not None:
+        normals = _clean_normals(path, normals)
+        normals_from = None if normals is None else normals_from
+    if len(points) < n_min:
+        raise CloudError(f"{path}: too few points, {len(points)} finite points but at least {n_min} needed")
+    if len(points) > 1 and (points == points[0]).all():
+        raise CloudError(f"{path}: all {len(points)} points are one and the same point {tuple(points[0].tolist())}")
+    points = np.ascontiguousarray(points)
+    points.setflags(write=False)
+    if normals is not None:
+        normals.setflags(write=False)
+    return Cloud(points, normals, path, fmt, n_dropped, normals_from)
+
+
+def _clean_normals(path, normals: np.ndarray) -> np.ndarray | None:
+    """Normalise (n, 3) normals; apply the module's policy to zero or non-finite rows."""
+    normals = np.array(normals, dtype=np.float64).reshape(-1, 3)
+    with np.errstate(invalid="ignore", over="ignore"):
+        length = np.linalg.norm(normals, axis=1)
+    bad = ~np.isfinite(length) | (length == 0.0)
+    n_bad = int(bad.sum())
+    if n_bad > _MAX_BAD_NORMALS * len(normals):
+        log.warning("%s: %d of %d normals are zero or not finite; ignoring the normals", path, n_bad, len(normals))
+        return None
+    if n_bad:
+        log.warning("%s: %d of %d normals are zero or not finite; set to (0, 0, 0)", path, n_bad, len(normals))
+    normals[bad] = 0.0
+    length[bad] = 1.0
+    return normals / length[:, None]
+
+
+def _vertex_normals(path, points: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted vertex normals (n, 3) of triangles (m, 3) (right-hand winding); unused vertices: 0."""
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    if faces.min() < 0 or faces.max() >= len(points):
+        raise CloudError(f"{path}: a face refers to a vertex that does not exist ({len(points)} vertices)")
+    tri = points[faces]
+    with np.errstate(invalid="ignore", over="ignore"):
+        face_normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # length: twice the area
+    face_normals[~np.isfinite(face_normals).all(axis=1)] = 0.0
+    weights = np.repeat(face_normals, 3, axis=0)
+    flat = faces.ravel()
+    return np.stack([np.bincount(flat, weights=weights[:, c], minlength=len(points)) for c in range(3)], axis=1)
+
+
+# ---------------------------------------------------------------------------------------- open3d
+
+
+def _o3d():
+    import open3d as o3d
+
+    return o3d
+
+
+def _quiet():
+    o3d = _o3d()
+    return o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error)
+
+
+_PLY_SIZES = {
+    "char": 1, "uchar": 1, "int8": 1, "uint8": 1, "short": 2, "ushort": 2, "int16": 2, "uint16": 2,
+    "int": 4, "uint": 4, "int32": 4, "uint32": 4, "float": 4, "float32": 4, "double": 8, "float64": 8,
+}
+
+
+def _ply_header(path: Path) -> tuple[str, list[tuple[str, int, list[tuple]]], int]:
+    """Parse a PLY header: (format, [(element, count, [property, ...])], header length in bytes)."""
+    with open(path, "rb") as f:
+        if f.readline().strip() != b"ply":
+            raise CloudError(f"{path}: not a PLY file (no 'ply' magic line)")
+        fmt, elements = None, []
+        for _ in range(100_000):
+            line = f.readline()
+            if not line:
+                raise CloudError(f"{path}: truncated PLY header (no end_header)")
+            words = line.decode("ascii", "replace").split()
+            if not words or words[0] in ("comment", "obj_info"):
+                continue
+            if words[0] == "end_header":
+                break
+            try:
+                if words[0] == "format":
+                    fmt = words[1]
+                elif words[0] == "element":
+                    elements.append((words[1], int(words[2]), []))
+                elif words[0] == "property" and words[1] == "list":
+                    elements[-1][2].append((words[4], _PLY_SIZES[words[2]], _PLY_SIZES[words[3]]))
+                elif words[0] == "property":
+                    elements[-1][2].append((words[2], _PLY_SIZES[words[1]]))
+                else:
+                    raise ValueError
+            except (IndexError, KeyError, ValueError):
+                raise CloudError(f"{path}: malformed PLY header line {line.strip()!r}") from None
+        else:
+            raise CloudError(f"{path}: PLY header has no end_header")
+        return fmt or "", elements, f.tell()
+
+
+def _read_ply(path: Path, fmt: str):
+    ply_format, elements, header_len = _ply_header(path)
+    counts = {name: count for name, count, _ in elements}
+    if "vertex" not in counts:
+        raise CloudError(f"{path}: PLY file declares no vertex element")
+    n_vertex, n_face = counts["vertex"], counts.get("face", 0)
+    size = path.stat().st_size
+    if ply_format == "ascii":
+        with open(path, "rb") as f:
+            f.seek(header_len)
+            n_lines = sum(1 for line in f if line.strip())
+        n_records = sum(counts.values())
+        if n_lines < n_records:
+            raise CloudError(f"{path}: truncated PLY file: header declares {n_records} records "
+                             f"({n_vertex} vertices, {n_face} faces) but only {n_lines} data lines follow")
+    elif ply_format in ("binary_little_endian", "binary_big_endian"):
+        need = header_len
+        for name, count, props in elements:  # list properties count their smallest sensible length
+            per = sum(p[1] if len(p) == 2 else p[1] + (3 if name == "face" else 0) * p[2] for p in props)
+            need += count * per
+        if size < need:
+            raise CloudError(f"{path}: truncated PLY file: header declares {n_vertex} vertices and {n_face} faces, "
+                             f"needing at least {need} bytes, but the file has {size}")
+    else:
+        raise CloudError(f"{path}: unknown PLY format {ply_format!r}")
+    o3d = _o3d()
+    with _quiet():
+        if n_face:
+            mesh = o3d.io.read_triangle_mesh(str(path))
+            points, faces = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
+            normals = np.asarray(mesh.vertex_normals) if mesh.has_vertex_normals() else None
+        else:
+            pcd = o3d.io.read_point_cloud(str(path))
+            points, faces = np.asarray(pcd.points), None
+            normals = np.asarray(pcd.normals) if pcd.has_normals() else None
+    if len(points) != n_vertex or (n_face and len(faces) < n_face):
+        raise CloudError(f"{path}: unreadable or truncated PLY file: header declares {n_vertex} vertices and "
+                         f"{n_face} faces, open3d read {len(points)} and {0 if faces is None else len(faces)}")
+    return points, normals, faces
+
+
+def _read_pcd(path: Path, fmt: str):
+    header: dict[str, list[str]] = {}
+    with open(path, "rb") as f:
+        for _ in range(1000):
+            line = f.readline()
+            if not line:
+                raise CloudError(f"{path}: truncated PCD header (no DATA line)")
+            words = line.decode("ascii", "replace").split()
+            if words and not words[0].startswith("#"):
+                header[words[0].upper()] = words[1:]
+                if words[0].upper() == "DATA":
+                    break
+        else:
+            raise CloudError(f"{path}: PCD header has no DATA line")
+        header_len = f.tell()
+        try:
+            n = int(header["POINTS"][0]) if "POINTS" in header else int(header["WIDTH"][0]) * int(header["HEIGHT"][0])
+            sizes = [int(s) for s in header["SIZE"]]
+            cnts = [int(c) for c in header.get("COUNT", ["1"] * len(sizes))]
+            data = header["DATA"][0].lower()
+        except (KeyError, IndexError, ValueError):
+            raise CloudError(f"{path}: malformed PCD header (needs POINTS or WIDTH/HEIGHT, SIZE, DATA)") from None
+        size = path.stat().st_size
+        if data == "ascii":
+            have = sum(1 for line in f if line.strip())
+        elif data == "binary":
+            have = (size - header_len) // max(1, sum(s * c for s, c in zip(sizes, cnts)))
+        elif data == "binary_compressed":
+            sizes_word = np.frombuffer(f.read(8), dtype="<u4")
+            have = n if len(sizes_word) == 2 and header_len + 8 + int(sizes_word[0]) <= size else 0
+        else:
+            raise CloudError(f"{path}: unknown PCD DATA type {data!r}")
+    if have < n:
+        raise CloudError(f"{path}: truncated PCD file: header declares {n} points, the data holds fewer")
+    o3d = _o3d()
+    with _quiet():
+        pcd = o3d.io.read_point_cloud(str(path))
+    if len(pcd.points) != n:
+        raise CloudError(f"{path}: unreadable PCD file: header declares {n} points, open3d read {len(pcd.points)}")
+    return np.asarray(pcd.points), (np.asarray(pcd.normals) if pcd.has_normals() else None), None
+
+
+def _read_stl(path: Path, fmt: str):
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        head = f.read(84)
+    n_bin = int(np.frombuffer(head[80:84], dtype="<u4")[0]) if len(head) == 84 else -1
+    if 84 + 50 * n_bin == size:
+        n_tri = n_bin
+    elif head.lstrip().startswith(b"solid"):
+        n_tri = path.read_bytes().count(b"endfacet")
+    elif n_bin < 0:
+        raise CloudError(f"{path}: truncated STL file: {size} bytes, shorter than a binary STL header (84)")
+    else:
+        raise CloudError(f"{path}: truncated or corrupt binary STL: header declares {n_bin} triangles "
+                         f"({84 + 50 * n_bin} bytes) but the file has {size} bytes")
+    o3d = _o3d()
+    with _quiet():
+        mesh = o3d.io.read_triangle_mesh(str(path))
+    corners, tris = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
+    if len(tris) != n_tri:
+        raise CloudError(f"{path}: unreadable STL file: {n_tri} triangles declared, open3d read {len(tris)}")
+    if not len(tris):
+        return corners, None, None
+    # STL repeats each vertex once per triangle: merge identical coordinates.
+    points, inverse = np.unique(corners, axis=0, return_inverse=True)
+    return points, None, inverse.reshape(-1)[tris]
+
+
+# ------------------------------------------------------------------------------------ text / obj
+
+
+def _bad_line(path: Path, lines, ncols: int, first: int) -> CloudError:
+    """Find the first malformed data row (1-based file line) after loadtxt refused the file."""
+    for k, line in enumerate(lines[first:], start=first + 1):
+        words = line.split("#", 1)[0].replace(",", " ").split()
+        if not words:
+            continue
+        try:
+            [float(w) for w in words]
+        except ValueError:
+            return CloudError(f"{path}: malformed row on line {k}: not a number in {line.strip()!r}")
+        if len(words) != ncols:
+            return CloudError(f"{path}: malformed row on line {k}: {len(words)} columns, expected {ncols}")
+    return CloudError(f"{path}: malformed text file")
+
+
+def _read_text(path: Path, fmt: str):
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise CloudError(f"{path}: not a text file (not UTF-8 / ASCII)") from None
+    lines = text.splitlines()
+
+    def next_data_line(start: int) -> int | None:
+        return next((k for k in range(start, len(lines)) if lines[k].split("#", 1)[0].strip()), None)
+
+    row = next_data_line(0)
+    if row is None:
+        raise CloudError(f"{path}: empty cloud, the file holds no points")
+    first, declared = row, None
+    words = lines[row].split("#", 1)[0].split()
+    if len(words) == 1 and words[0].isdigit():  # a point-count line, as .pts files have
+        declared, first = int(words[0]), row + 1
+        row = next_data_line(first)
+        if row is None:
+            raise CloudError(f"{path}: empty cloud, the count line says {declared} points but none follow")
+    delimiter = "," if "," in lines[row].split("#", 1)[0] else None
+    words = lines[row].split("#", 1)[0].replace(",", " ").split()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            data = np.loadtxt(io.StringIO(text), comments="#", delimiter=delimiter, ndmin=2,
+                              skiprows=first, dtype=np.float64)
+    except ValueError:
+        raise _bad_line(path, lines, len(words), first) from None
+    if data.shape[1] < 3:
+        raise CloudError(f"{path}: malformed rows: {data.shape[1]} columns, need at least 3 (x y z)")
+    if declared is not None and declared != len(data):
+        raise CloudError(f"{path}: truncated or malformed file: count line declares {declared} points, "
+                         f"{len(data)} rows follow")
+    return _split_columns(path, data, fmt)
+
+
+def _split_columns(path: Path, data: np.ndarray, fmt: str):
+    """(n, k) array -> points (n, 3) and normals from columns 4-6 when they hold normals."""
+    points = data[:, :3]
+    if data.shape[1] < 6:
+        if fmt == "xyzn":
+            raise CloudError(f"{path}: an .xyzn file needs 6 columns (x y z nx ny nz), found {data.shape[1]}")
+        return points, None, None
+    cand = data[:, 3:6]
+    if fmt != "xyzn":
+        with np.errstate(invalid="ignore", over="ignore"):
+            unit = np.abs(np.linalg.norm(cand, axis=1) - 1.0) < _UNIT_TOL
+        if unit.mean() < _UNIT_FRACTION:
+            log.info("%s: columns 4-6 are not unit vectors, read as other data, not normals", path)
+            return points, None, None
+    return points, cand, None
+
+
+def _read_obj(path: Path, fmt: str):
+    verts: list[tuple[float, float, float]] = []
+    faces: list[tuple[int, int, int]] = []
+    with open(path, encoding="utf-8", errors="replace") as f:
+        for k, line in enumerate(f, start=1):
+            words = line.split("#", 1)[0].split()
+            if not words:
+                continue
+            try:
+                if words[0] == "v":
+                    verts.append((float(words[1]), float(words[2]), float(words[3])))
+                elif words[0] == "f":
+                    idx = [int(w.split("/")[0]) for w in words[1:]]
+                    if len(idx) < 3:
+                        raise ValueError
+                    idx = [i - 1 if i > 0 else len(verts) + i for i in idx]  # 1-based, or relative
+                    faces.extend((idx[0], idx[j], idx[j + 1]) for j in range(1, len(idx) - 1))
+            except (IndexError, ValueError):
+                raise CloudError(f"{path}: malformed OBJ line {k}: {line.strip()!r}") from None
+    return np.array(verts, dtype=np.float64), None, (np.array(faces, dtype=np.int64) if faces else None)
+
+
+# ----------------------------------------------------------------------------------- numpy / las
+
+
+def _read_npy(path: Path, fmt: str):
+    return _array_cloud(path, np.load(path, allow_pickle=False), fmt)
+
+
+def _array_cloud(path: Path, a, fmt: str):
+    a = np.asarray(a)
+    if a.ndim != 2 or a.shape[1] < 3 or not np.issubdtype(a.dtype, np.number):
+        raise CloudError(f"{path}: expected a numeric (n, 3) or (n, 6+) array, got {a.dtype} {a.shape}")
+    return _split_columns(path, a.astype(np.float64), fmt)
+
+
+def _read_npz(path: Path, fmt: str):
+    with np.load(path, allow_pickle=False) as z:
+        names = list(z.files)
+        if "points" in names:
+            points = np.asarray(z["points"])
+            if points.ndim != 2 or points.shape[1] != 3 or not np.issubdtype(points.dtype, np.number):
+                raise CloudError(f"{path}: array 'points' must be numeric (n, 3), got {points.dtype} {points.shape}")
+            normals = np.asarray(z["normals"], dtype=np.float64) if "normals" in names else None
+            if normals is not None and normals.shape != points.shape:
+                raise CloudError(f"{path}: array 'normals' has shape {normals.shape}, 'points' {points.shape}")
+            return points.astype(np.float64), normals, None
+        if len(names) == 1:
+            return _array_cloud(path, z[names[0]], fmt)
+    raise CloudError(f"{path}: no array named 'points' and more than one array: {names}")
+
+
+def _read_las(path: Path, fmt: str):
+    import laspy
+
+    las = laspy.read(path)
+    n = int(las.header.point_count)
+    if len(las.points) != n:
+        raise CloudError(f"{path}: truncated LAS file: header declares {n} points, read {len(las.points)}")
+    points = np.column_stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)]).astype(np.float64)
+    extra = {name.lower(): name for name in las.point_format.extra_dimension_names}
+    for names in (("normal_x", "normal_y", "normal_z"), ("nx", "ny", "nz"), ("normalx", "normaly", "normalz")):
+        if all(name in extra for name in names):
+            normals = np.column_stack([np.asarray(las[extra[name]], dtype=np.float64) for name in names])
+            return points, normals, None
+    return points, None, None
+
+
+_READERS = {
+    "ply": _read_ply, "pcd": _read_pcd, "stl": _read_stl, "obj": _read_obj,
+    "xyz": _read_text, "xyzn": _read_text, "pts": _read_text, "txt": _read_text,
+    "npy": _read_npy, "npz": _read_npz, "las": _read_las, "laz": _read_las,
+}
