@@ -1,0 +1,142 @@
+"""Inverse kinematics of the aiming task: nozzle exit at a point, stream along a direction.
+
+Five constraints on a 6-DOF arm (position 3, stream direction 2); rotation about the
+stream stays free, and damped least squares resolves it by the smallest joint change from
+the seed, which is what keeps neighbouring SLDs' poses alike.
+
+Residual r(q) (6,) = [p(q) - p*, w (z(q) - d*)], with p the tool position, z the tool's +z
+axis, p* and d* the target position (m) and unit stream direction, w (m/rad) the weight
+that puts direction errors on the scale of position errors. Everything in the robot's
+base frame.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from core.robot import Robot
+
+
+@dataclass(frozen=True)
+class IKParams:
+    """Damped least-squares settings."""
+
+    max_iterations: int = 40
+    """Iterations before a solve counts as failed."""
+    position_tolerance: float = 1e-4
+    """Converged when |p - p*| is below this (m) ..."""
+    direction_tolerance: float = 1e-4
+    """... and |z - d*| below this (about the angle in rad)."""
+    direction_weight: float = 0.5
+    """w (m/rad): how much a direction error weighs against a position error."""
+    damping: float = 1e-3
+    """λ of the damped pseudo-inverse J^T (J J^T + λ² I)^-1."""
+    max_step: float = 0.4
+    """Largest joint step (rad, infinity norm) per iteration, to stay on one branch."""
+
+
+def aim_residual(robot: Robot, q: np.ndarray, p_target: np.ndarray, d_target: np.ndarray,
+                 weight: float = IKParams.direction_weight) -> np.ndarray:
+    """r(q) (6,) of the aiming task, base frame. q (6,) rad; p_target (3,) m; d_target (3,) unit."""
+    pin.forwardKinematics(robot.model, robot.data, np.asarray(q, dtype=np.float64))
+    M = pin.updateFramePlacement(robot.model, robot.data, robot.tool_frame_id)
+    return np.concatenate([M.translation - p_target, weight * (M.rotation[:, 2] - d_target)])
+
+
+def aim_jacobian(robot: Robot, q: np.ndarray, weight: float = IKParams.direction_weight) -> np.ndarray:
+    """dr/dq (6, 6) of `aim_residual` at q. The target drops out of the derivative."""
+    q = np.asarray(q, dtype=np.float64)
+    pin.forwardKinematics(robot.model, robot.data, q)
+    M = pin.updateFramePlacement(robot.model, robot.data, robot.tool_frame_id)
+    J = pin.computeFrameJacobian(robot.model, robot.data, q, robot.tool_frame_id,
+                                 pin.LOCAL_WORLD_ALIGNED)
+    return _stack(J, M.rotation[:, 2], weight)
+
+
+def _stack(J: np.ndarray, z: np.ndarray, weight: float) -> np.ndarray:
+    # dz/dt = omega x z = -[z]x omega
+    zx, zy, zz = z
+    skew_z = np.array([[0.0, -zz, zy], [zz, 0.0, -zx], [-zy, zx, 0.0]])
+    out = np.empty((6, 6))
+    out[:3] = J[:3]
+    out[3:] = -weight * (skew_z @ J[3:])
+    return out
+
+
+def solve_aim(robot: Robot, p_target: np.ndarray, d_target: np.ndarray, seed: np.ndarray,
+              params: IKParams = IKParams()) -> tuple[np.ndarray, bool, int]:
+    """Damped least squares from `seed` (6,) rad to the aiming target (base frame).
+
+    Returns (q (6,) rad, converged, iterations). q is not wrapped into the joint limits.
+    """
+    model, data, fid = robot.model, robot.data, robot.tool_frame_id
+    w = params.direction_weight
+    lam2 = params.damping ** 2
+    tol_p2 = params.position_tolerance ** 2
+    tol_d2 = params.direction_tolerance ** 2
+    q = np.array(seed, dtype=np.float64)
+    eye = np.eye(6)
+    for it in range(params.max_iterations + 1):
+        pin.forwardKinematics(model, data, q)
+        M = pin.updateFramePlacement(model, data, fid)
+        ep = M.translation - p_target
+        z = M.rotation[:, 2]
+        ed = z - d_target
+        if ep @ ep < tol_p2 and ed @ ed < tol_d2:
+            return q, True, it
+        if it == params.max_iterations:
+            break
+        J = _stack(pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL_WORLD_ALIGNED), z, w)
+        r = np.concatenate([ep, w * ed])
+        dq = -J.T @ np.linalg.solve(J @ J.T + lam2 * eye, r)
+        step = np.abs(dq).max()
+        if step > params.max_step:
+            dq *= params.max_step / step
+        q += dq
+    return q, False, params.max_iterations
+
+
+def aim_seed_joint1(robot: Robot, q: np.ndarray, p_target: np.ndarray) -> np.ndarray:
+    """q with joint 1 turned so the tool's azimuth about joint 1's axis matches the target's.
+
+    Joint 1's axis is taken from the model (any base-mounted revolute first joint).
+    """
+    q = np.array(q, dtype=np.float64)
+    model, data = robot.model, robot.data
+    pin.forwardKinematics(model, data, q)
+    M = pin.updateFramePlacement(model, data, robot.tool_frame_id)
+    o1 = data.oMi[1]
+    axis = o1.rotation @ _joint_axis(robot)
+    c = o1.translation
+
+    def flat(v: np.ndarray) -> np.ndarray:
+        v = v - c
+        return v - (v @ axis) * axis
+
+    a, b = flat(M.translation), flat(p_target)
+    if np.linalg.norm(a) < 1e-6 or np.linalg.norm(b) < 1e-6:
+        return q
+    ang = math.atan2(np.cross(a, b) @ axis, a @ b)
+    q[0] += ang
+    return q
+
+
+def _joint_axis(robot: Robot) -> np.ndarray:
+    """Unit axis (3,) of joint 1 in its own frame."""
+    j = robot.model.joints[1]
+    name = j.shortname()
+    if name.endswith("RX"):
+        return np.array([1.0, 0.0, 0.0])
+    if name.endswith("RY"):
+        return np.array([0.0, 1.0, 0.0])
+    if name.endswith("RZ"):
+        return np.array([0.0, 0.0, 1.0])
+    # Unaligned revolute: read the axis off the motion subspace.
+    data = robot.model.createData()
+    pin.forwardKinematics(robot.model, data, np.zeros(robot.model.nq))
+    ax = np.asarray(data.joints[1].S).reshape(6, -1)[3:, 0]
+    return ax / np.linalg.norm(ax)

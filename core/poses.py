@@ -1,0 +1,333 @@
+"""Task-specific pose selection: one collision-free nozzle pose per SLD.
+
+For each SLD the nozzle exit must sit on a ray from the SLD centre, at a stand-off in
+[standoff_min, standoff_max], the ray at most `max_angle` from the SLD normal, with the
+stream (the ray reversed) free of other surface points, the arm within its joint limits,
+free of self-collision and at least `clearance` from the environment.
+
+The search is deterministic. Candidate aims are a fixed list (nominal stand-off straight
+on first, then tilts about the SLD normal, azimuth 0 tilting towards the robot). SLDs are
+solved in breadth-first order over their proximity graph, starting nearest the robot, and
+each is seeded with the solution of its nearest solved neighbour before a fixed seed set:
+neighbouring SLDs then get similar poses, which the joint-space graph of section 3.1.4
+relies on.
+
+Cheap batched work comes first: a reach bound over all SLDs x candidates, then the stream
+test on the KD-tree. Only the survivors reach the per-SLD IK and coal checks.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+import pinocchio as pin
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import breadth_first_order, connected_components
+from scipy.spatial import cKDTree
+
+from core.environment import Environment
+from core.ik import IKParams, aim_seed_joint1, solve_aim
+from core.robot import Robot
+from core.task import TaskParams
+
+
+class PoseError(ValueError):
+    """Inputs to pose selection that cannot be used (shapes, NaN, bad parameters)."""
+
+
+class Status(IntEnum):
+    """Why an SLD has, or has no, pose. Failures report the furthest stage any aim reached."""
+
+    OK = 0
+    OUT_OF_REACH = 1
+    JOINT_LIMITS = 2
+    SELF_COLLISION = 3
+    ENVIRONMENT_COLLISION = 4
+    STREAM_BLOCKED = 5
+
+
+STATUS_NAMES: tuple[str, ...] = tuple(s.name.lower() for s in Status)
+# Depth of each failure in the check pipeline: a deeper failure is the more telling one.
+_DEPTH = {Status.OUT_OF_REACH: 1, Status.STREAM_BLOCKED: 2, Status.JOINT_LIMITS: 3,
+          Status.SELF_COLLISION: 4, Status.ENVIRONMENT_COLLISION: 5}
+
+
+@dataclass(frozen=True)
+class SolverParams:
+    """How hard and in what order the pose search looks."""
+
+    k: int = 1
+    """Distinct valid solutions kept per SLD (for later optimisation)."""
+    neighbour_seeding: bool = True
+    """Seed each SLD from its nearest solved neighbour before the fixed seeds."""
+    seed_radius: float = 0.12
+    """SLDs closer than this (m) count as neighbours for seeding and solve order."""
+    n_fixed_seeds: int = 6
+    """Fixed seeds: home plus n - 1 deterministic samples within the joint limits."""
+    tilts: tuple[float, ...] = (0.0, 0.5, 0.9)
+    """Stream tilts tried, as fractions of TaskParams.max_angle."""
+    n_azimuths: int = 6
+    """Directions of each non-zero tilt about the SLD normal."""
+    max_attempts: int = 40
+    """IK solves per SLD before giving up."""
+    distinct_tolerance: float = 0.3
+    """Two solutions are distinct when some joint differs by more than this (rad)."""
+    octree_resolution: float = 0.02
+    """Leaf edge (m) of the environment octree."""
+    ik: IKParams = field(default_factory=lambda: IKParams(max_iterations=30))
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.k, (int, np.integer)) or self.k < 1:
+            raise PoseError(f"k must be a positive integer, got {self.k!r}")
+        if not self.seed_radius > 0:
+            raise PoseError(f"seed_radius must be positive, got {self.seed_radius!r}")
+        if self.n_fixed_seeds < 1 or self.max_attempts < 1 or self.n_azimuths < 1:
+            raise PoseError("n_fixed_seeds, max_attempts and n_azimuths must be at least 1")
+        if any(not (0.0 <= t <= 1.0) for t in self.tilts) or not self.tilts:
+            raise PoseError(f"tilts are fractions of max_angle in [0, 1], got {self.tilts!r}")
+
+
+@dataclass(frozen=True)
+class Poses:
+    """Result of pose selection for m SLDs.
+
+    q: (m, 6) rad, NaN rows where no pose exists. status: (m,) int8 `Status` codes.
+    solutions: (m, k, 6) rad, up to k distinct valid poses each (NaN-padded), q = solutions[:, 0].
+    standoff: (m,) m and angle: (m,) rad of q's stream (NaN where none). order: (m,) the
+    order the SLDs were solved in.
+    """
+
+    q: np.ndarray
+    status: np.ndarray
+    solutions: np.ndarray
+    standoff: np.ndarray
+    angle: np.ndarray
+    order: np.ndarray
+
+    @property
+    def ok(self) -> np.ndarray:
+        return self.status == Status.OK
+
+    def counts(self) -> dict[str, int]:
+        """Number of SLDs per status name."""
+        return {name: int(np.sum(self.status == code)) for code, name in enumerate(STATUS_NAMES)}
+
+
+def select_poses(slds: object, robot: Robot, environment_points: np.ndarray | Environment,
+                 task: TaskParams = TaskParams(), solver: SolverParams = SolverParams()) -> Poses:
+    """Pick a nozzle pose for every SLD.
+
+    slds: anything with `centres` (m, 3) and `normals` (m, 3) (unit, out of the surface),
+    world frame, metres. environment_points: (n, 3) cloud in the world frame, or a prebuilt
+    `Environment`. Returns `Poses`.
+    """
+    centres, normals = _check_slds(slds)
+    env = environment_points if isinstance(environment_points, Environment) else \
+        Environment(environment_points, solver.octree_resolution)
+    m = len(centres)
+    k = solver.k
+    q_out = np.full((m, k, 6), np.nan)
+    status = np.full(m, Status.OUT_OF_REACH, dtype=np.int8)
+    if m == 0:
+        return Poses(q_out[:, 0], status, q_out, np.zeros(0), np.zeros(0), np.zeros(0, int))
+
+    # Candidate aims, world frame: nozzle exit P (m, c, 3) and stream direction D (m, c, 3).
+    P, D = _candidate_aims(centres, normals, robot.T_world_base[:3, 3], task, solver)
+    n_c = P.shape[1]
+    R_bw, t_bw = robot.T_base_world[:3, :3], robot.T_base_world[:3, 3]
+    Pb = P @ R_bw.T + t_bw
+    Db = D @ R_bw.T
+    reach = _reach_ok(robot, Pb, Db)
+    blocked = np.zeros_like(reach)
+    idx = np.nonzero(reach)
+    blocked[idx] = env.segments_blocked(P[idx], centres[idx[0]], task.stream_radius,
+                                        task.stream_ignore_radius)
+    usable = reach & ~blocked
+
+    order, tree = _solve_order(centres, robot.T_world_base[:3, 3], solver.seed_radius)
+    fixed = _fixed_seeds(robot, solver.n_fixed_seeds)
+    for i in order:
+        if not reach[i].any():
+            continue  # OUT_OF_REACH
+        if not usable[i].any():
+            status[i] = Status.STREAM_BLOCKED
+            continue
+        seeds: list[np.ndarray | None] = []
+        if solver.neighbour_seeding:
+            nb = _solved_neighbour(i, centres, tree, status, solver.seed_radius)
+            if nb is not None:
+                seeds.append(q_out[nb, 0])
+        seeds += [None] * len(fixed)  # fixed seeds, joint 1 re-aimed per candidate
+        found: list[np.ndarray] = []
+        depth = _DEPTH[Status.STREAM_BLOCKED]
+        worst = Status.STREAM_BLOCKED
+        attempts = 0
+        cands = np.nonzero(usable[i])[0]
+        for s_idx, seed in enumerate(seeds):
+            fixed_idx = s_idx - (len(seeds) - len(fixed))
+            for c in cands:
+                if attempts >= solver.max_attempts or len(found) >= k:
+                    break
+                attempts += 1
+                q0 = seed if seed is not None else aim_seed_joint1(robot, fixed[fixed_idx], Pb[i, c])
+                q, conv, _ = solve_aim(robot, Pb[i, c], Db[i, c], q0, solver.ik)
+                fail = _check(robot, q, conv, env, task)
+                if isinstance(fail, Status):
+                    if _DEPTH[fail] > depth:
+                        depth, worst = _DEPTH[fail], fail
+                    continue
+                q = fail
+                if all(np.abs(q - f).max() > solver.distinct_tolerance for f in found):
+                    found.append(q)
+                if k == 1:
+                    break
+            if len(found) >= k or attempts >= solver.max_attempts:
+                break
+        if found:
+            status[i] = Status.OK
+            q_out[i, :len(found)] = found
+        else:
+            status[i] = worst if depth > _DEPTH[Status.STREAM_BLOCKED] else Status.OUT_OF_REACH
+
+    standoff, angle = aim_of(robot, q_out[:, 0], centres, normals)
+    return Poses(q_out[:, 0].copy(), status, q_out, standoff, angle, order)
+
+
+def aim_of(robot: Robot, q: np.ndarray, centres: np.ndarray, normals: np.ndarray
+           ) -> tuple[np.ndarray, np.ndarray]:
+    """Stand-off (m,) m along the stream and angle (m,) rad to the inverse normal, by FK of q (m, 6)."""
+    T = robot.fk_many(q)
+    p, z = T[:, :3, 3], T[:, :3, 2]
+    standoff = np.einsum("ij,ij->i", centres - p, z)
+    angle = np.arccos(np.clip(np.einsum("ij,ij->i", -normals, z), -1.0, 1.0))
+    return standoff, angle
+
+
+def _check(robot: Robot, q: np.ndarray, converged: bool, env: Environment,
+           task: TaskParams) -> Status | np.ndarray:
+    """The failing stage of an IK result, or the result wrapped into the joint limits."""
+    if not converged:
+        return Status.OUT_OF_REACH
+    qw = robot.into_limits(q)
+    if qw is None:
+        return Status.JOINT_LIMITS
+    if robot.self_collision(qw):
+        return Status.SELF_COLLISION
+    if robot.environment_collision(qw, env, task.clearance):
+        return Status.ENVIRONMENT_COLLISION
+    return qw
+
+
+def _check_slds(slds: object) -> tuple[np.ndarray, np.ndarray]:
+    try:
+        c = np.asarray(getattr(slds, "centres"), dtype=np.float64)
+        n = np.asarray(getattr(slds, "normals"), dtype=np.float64)
+    except AttributeError:
+        raise PoseError(f"slds must have `centres` and `normals` arrays, got {type(slds).__name__}") from None
+    if c.ndim != 2 or c.shape[1] != 3 or n.shape != c.shape:
+        raise PoseError(f"SLD centres and normals must both be (m, 3), got {c.shape} and {n.shape}")
+    if not (np.all(np.isfinite(c)) and np.all(np.isfinite(n))):
+        raise PoseError("SLD centres or normals contain NaN or inf")
+    norm = np.linalg.norm(n, axis=1)
+    if np.any(norm < 1e-9):
+        raise PoseError("some SLD normals have zero length")
+    return c, n / norm[:, None]
+
+
+def _candidate_aims(centres: np.ndarray, normals: np.ndarray, base_pos: np.ndarray,
+                    task: TaskParams, solver: SolverParams) -> tuple[np.ndarray, np.ndarray]:
+    """Nozzle exits P (m, c, 3) and stream directions D (m, c, 3), world frame, in trial order."""
+    spec: list[tuple[float, float, float]] = [(task.standoff_nominal, 0.0, 0.0)]
+    az = [2 * math.pi * j / solver.n_azimuths for j in range(solver.n_azimuths)]
+    nonzero = [t * task.max_angle for t in solver.tilts if t > 0]
+    others = sorted({task.standoff_min, task.standoff_max} - {task.standoff_nominal})
+    if nonzero:
+        spec += [(task.standoff_nominal, nonzero[0], a) for a in az]
+    spec += [(s, 0.0, 0.0) for s in others]
+    for t in nonzero[1:]:
+        spec += [(task.standoff_nominal, t, a) for a in az]
+        spec += [(s, t, a) for s in others for a in az]
+    s, t, a = (np.array(v) for v in zip(*spec))
+    # In-plane reference: towards the robot base, so azimuth 0 tilts the nozzle back to the robot.
+    u = base_pos - centres
+    u -= np.einsum("ij,ij->i", u, normals)[:, None] * normals
+    bad = np.linalg.norm(u, axis=1) < 1e-9
+    if bad.any():
+        helper = np.where(np.abs(normals[bad, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
+        u[bad] = np.cross(normals[bad], helper)
+    u /= np.linalg.norm(u, axis=1)[:, None]
+    v = np.cross(normals, u)
+    out_dir = (np.cos(t)[None, :, None] * normals[:, None, :]
+               + (np.sin(t) * np.cos(a))[None, :, None] * u[:, None, :]
+               + (np.sin(t) * np.sin(a))[None, :, None] * v[:, None, :])
+    P = centres[:, None, :] + s[None, :, None] * out_dir
+    return P, -out_dir
+
+
+def _reach_ok(robot: Robot, Pb: np.ndarray, Db: np.ndarray) -> np.ndarray:
+    """Necessary reach condition (m, c) bool for base-frame nozzle exits Pb and directions Db.
+
+    The last joint's origin lies on a circle about the stream axis fixed by the tool
+    geometry; it must be within the summed link lengths of the shoulder circle that joint
+    2's origin sweeps about joint 1. Skipped (all True) for non-serial trees.
+    """
+    model, data = robot.model, robot.data
+    if any(model.parents[j] != j - 1 for j in range(1, 7)):
+        return np.ones(Pb.shape[:2], dtype=bool)
+    pin.forwardKinematics(model, data, robot.home)
+    M_tool = pin.updateFramePlacement(model, data, robot.tool_frame_id)
+    w = M_tool.actInv(data.oMi[6].translation)  # last joint origin in the tool frame
+    w_z, w_r = w[2], math.hypot(w[0], w[1])
+    arm = sum(np.linalg.norm(model.jointPlacements[j].translation) for j in range(3, 7))
+    o1 = data.oMi[1]
+    from core.ik import _joint_axis
+    a = o1.rotation @ _joint_axis(robot)
+    c1 = o1.translation
+    o2 = data.oMi[2].translation - c1
+    h2 = o2 @ a
+    rho2 = np.linalg.norm(o2 - h2 * a)
+    centre = c1 + h2 * a
+    x = Pb + w_z * Db - centre  # (m, c, 3)
+    h = x @ a
+    rho = np.linalg.norm(x - h[..., None] * a, axis=-1)
+    dist = np.sqrt(h ** 2 + (rho - rho2) ** 2) - w_r
+    return dist <= arm + 1e-3
+
+
+def _solve_order(centres: np.ndarray, base_pos: np.ndarray, radius: float
+                 ) -> tuple[np.ndarray, cKDTree]:
+    """Breadth-first order over the radius graph, components by distance of their root to the base."""
+    tree = cKDTree(centres)
+    pairs = tree.query_pairs(radius, output_type="ndarray")
+    m = len(centres)
+    g = csr_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(m, m))
+    g = g + g.T
+    n_comp, labels = connected_components(g, directed=False)
+    d_base = np.linalg.norm(centres - base_pos, axis=1)
+    roots = []
+    for comp in range(n_comp):
+        members = np.nonzero(labels == comp)[0]
+        roots.append(members[np.argmin(d_base[members])])  # argmin: first index on ties
+    roots.sort(key=lambda r: (d_base[r], r))
+    order = [breadth_first_order(g, r, directed=False, return_predecessors=False) for r in roots]
+    return np.concatenate(order).astype(np.int64), tree
+
+
+def _solved_neighbour(i: int, centres: np.ndarray, tree: cKDTree, status: np.ndarray,
+                      radius: float) -> int | None:
+    """Nearest SLD within `radius` of SLD i that already has a pose, or None."""
+    _, nbs = tree.query(centres[i], k=9, distance_upper_bound=radius)
+    for j in np.atleast_1d(nbs)[1:]:
+        if j < len(centres) and status[j] == Status.OK:
+            return int(j)
+    return None
+
+
+def _fixed_seeds(robot: Robot, n: int) -> list[np.ndarray]:
+    """Home plus n - 1 samples within the limits (clipped to +-pi), from a fixed RNG seed."""
+    rng = np.random.default_rng(12345)
+    lo, up = np.maximum(robot.lower, -math.pi), np.minimum(robot.upper, math.pi)
+    return [robot.home.copy()] + [rng.uniform(lo, up) for _ in range(n - 1)]
