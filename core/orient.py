@@ -40,19 +40,35 @@ def orient_consistently(centres: np.ndarray, normals: np.ndarray, link_radius: f
 def _roots_and_signs(centres, normals, part, n_parts, flat):
     """Root disc of each part, (p,) int64, and whether its normal must flip, (p,) bool.
 
-    A part counts as flat when no disc lies more than ``flat`` (m) off-centroid along its normal.
+    A part is flat when its centres lie within about ``flat`` (m) of their best-fit plane
+    (smallest standard deviation); its sign then follows that plane's normal signed by the
+    +z/+y/+x rule. Otherwise the root is the disc whose normal most clearly points away from
+    or towards the part's centroid, and it is made to point away.
     """
     size = np.bincount(part, minlength=n_parts).astype(np.float64)
     centroid = np.stack([np.bincount(part, centres[:, k], n_parts) for k in range(3)], axis=1) / size[:, None]
-    outward = np.einsum("ij,ij->i", centres - centroid[part], normals)
-    # Per part, the disc whose normal is most clearly outward or inward.
-    by_part = np.lexsort((-np.abs(outward), part))
+    rel = centres - centroid[part]
+    cov = np.empty((n_parts, 3, 3))
+    for a in range(3):
+        for b in range(3):
+            cov[:, a, b] = np.bincount(part, rel[:, a] * rel[:, b], n_parts) / size
+    evals, evecs = np.linalg.eigh(cov)
+    is_flat = np.sqrt(np.maximum(evals[:, 0], 0.0)) <= flat
+    plane_normal = evecs[:, :, 0]
+    axis = np.where(np.abs(plane_normal[:, 2]) > 1e-3, 2, np.where(np.abs(plane_normal[:, 1]) > 1e-3, 1, 0))
+    plane_normal *= np.where(plane_normal[np.arange(n_parts), axis] < 0.0, -1.0, 1.0)[:, None]
+
+    outward = np.einsum("ij,ij->i", rel, normals)
+    along_plane = np.einsum("ij,ij->i", plane_normal[part], normals)
+    # Small parts have no plane of their own: their root's normal is its own reference.
+    score = np.where(is_flat[part], np.where(size[part] >= 3, np.abs(along_plane), 1.0), np.abs(outward))
+    by_part = np.lexsort((-score, part))
     roots = by_part[np.r_[0, np.flatnonzero(np.diff(part[by_part])) + 1]]
-    decided = np.abs(outward[roots]) > flat
-    n = normals[roots]
-    axis = np.where(np.abs(n[:, 2]) > 1e-6, 2, np.where(np.abs(n[:, 1]) > 1e-6, 1, 0))
-    fallback = n[np.arange(len(roots)), axis] < 0.0
-    return roots, np.where(decided, outward[roots] < 0.0, fallback)
+    own = normals[roots]
+    own_axis = np.where(np.abs(own[:, 2]) > 1e-3, 2, np.where(np.abs(own[:, 1]) > 1e-3, 1, 0))
+    own_flip = own[np.arange(n_parts), own_axis] < 0.0
+    flat_flip = np.where(size >= 3, along_plane[roots] < 0.0, own_flip)
+    return roots, np.where(is_flat, flat_flip, outward[roots] < 0.0)
 
 
 @numba.njit(cache=True)

@@ -44,6 +44,11 @@ class VoxelGrid:
         return len(self.keys)
 
     @property
+    def counts(self) -> np.ndarray:
+        """(v,) int64 number of points in each occupied voxel."""
+        return np.diff(self.starts)
+
+    @property
     def coords(self) -> np.ndarray:
         """(v, 3) int64 integer coordinates of the occupied voxels."""
         return self.coords_of(np.arange(self.n_voxels))

@@ -1,0 +1,46 @@
+"""The sldseg command line, run in-process."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+
+from app.cli import main
+from core.cloud import load_cloud
+from core.params import Params
+from core.sld import generate_slds
+from core.sld_io import load_slds
+from tests.conftest import SCANS
+
+
+def test_slds_prints_the_summary_and_writes_both_files(tmp_path, capsys):
+    npz, ply = tmp_path / "out" / "panel.npz", tmp_path / "out" / "panel.ply"
+    assert main(["slds", str(SCANS / "scanned_panel_with_hole.ply"), "--out", str(npz), "--out", str(ply)]) == 0
+    out = capsys.readouterr().out
+    cloud = load_cloud(SCANS / "scanned_panel_with_hole.ply")
+    expected = generate_slds(cloud.points, cloud.normals, Params())
+    assert re.search(rf"^points\s+{len(cloud.points)}$", out, re.M)
+    assert re.search(rf"^SLDs\s+{len(expected)}$", out, re.M)
+    assert re.search(rf"^unregistered\s+{expected.n_unregistered} ", out, re.M)
+    assert re.search(rf"^planarity rejects\s+{expected.n_planarity_rejects}$", out, re.M)
+    assert np.array_equal(load_slds(npz).centres, expected.centres)
+    assert ply.stat().st_size > 0
+
+
+def test_slds_radius_option_changes_the_result(capsys):
+    assert main(["slds", str(SCANS / "steel_beams_tls.txt"), "--radius", "0.08"]) == 0
+    coarse = int(re.search(r"^SLDs\s+(\d+)$", capsys.readouterr().out, re.M).group(1))
+    assert main(["slds", str(SCANS / "steel_beams_tls.txt")]) == 0
+    fine = int(re.search(r"^SLDs\s+(\d+)$", capsys.readouterr().out, re.M).group(1))
+    assert coarse < fine
+
+
+def test_slds_reports_errors_without_a_traceback(tmp_path, capsys):
+    assert main(["slds", str(tmp_path / "nothing.ply")]) == 2
+    err = capsys.readouterr().err
+    assert "nothing.ply" in err and "Traceback" not in err
+    assert main(["slds", str(SCANS / "steel_beams_tls.txt"), "--radius", "-1"]) == 2
+    assert "radius must be a positive" in capsys.readouterr().err
+    assert main(["slds", str(SCANS / "steel_beams_tls.txt"), "--out", str(tmp_path / "x.csv")]) == 2
+    assert "unknown SLD file type" in capsys.readouterr().err
