@@ -37,6 +37,8 @@ class IKParams:
     """λ of the damped pseudo-inverse J^T (J J^T + λ² I)^-1."""
     max_step: float = 0.4
     """Largest joint step (rad, infinity norm) per iteration, to stay on one branch."""
+    clamp: bool = True
+    """Project each iterate into the joint limits (a seed outside them is moved in first)."""
 
 
 def aim_residual(robot: Robot, q: np.ndarray, p_target: np.ndarray, d_target: np.ndarray,
@@ -79,6 +81,9 @@ def solve_aim(robot: Robot, p_target: np.ndarray, d_target: np.ndarray, seed: np
     tol_p2 = params.position_tolerance ** 2
     tol_d2 = params.direction_tolerance ** 2
     q = np.array(seed, dtype=np.float64)
+    lo, up = robot.lower, robot.upper
+    if params.clamp:
+        q = np.clip(q, lo, up)
     eye = np.eye(6)
     for it in range(params.max_iterations + 1):
         pin.forwardKinematics(model, data, q)
@@ -97,6 +102,8 @@ def solve_aim(robot: Robot, p_target: np.ndarray, d_target: np.ndarray, seed: np
         if step > params.max_step:
             dq *= params.max_step / step
         q += dq
+        if params.clamp:
+            np.clip(q, lo, up, out=q)
     return q, False, params.max_iterations
 
 

@@ -19,7 +19,7 @@ test on the KD-tree. Only the survivors reach the per-SLD IK and coal checks.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import IntEnum
 
 import numpy as np
@@ -149,6 +149,7 @@ def select_poses(slds: object, robot: Robot, environment_points: np.ndarray | En
 
     order, tree = _solve_order(centres, robot.T_world_base[:3, 3], solver.seed_radius)
     fixed = _fixed_seeds(robot, solver.n_fixed_seeds)
+    unclamped = replace(solver.ik, clamp=False)
     for i in order:
         if not reach[i].any():
             continue  # OUT_OF_REACH
@@ -189,8 +190,16 @@ def select_poses(slds: object, robot: Robot, environment_points: np.ndarray | En
         if found:
             status[i] = Status.OK
             q_out[i, :len(found)] = found
-        else:
-            status[i] = worst if depth > _DEPTH[Status.STREAM_BLOCKED] else Status.OUT_OF_REACH
+            continue
+        if depth < _DEPTH[Status.JOINT_LIMITS]:
+            # Nothing converged within the limits: an unclamped solve tells "beyond the
+            # joint limits" apart from "beyond the arm's reach".
+            c = cands[0]
+            q0 = aim_seed_joint1(robot, fixed[0], Pb[i, c])
+            q, conv, _ = solve_aim(robot, Pb[i, c], Db[i, c], q0, unclamped)
+            if conv and robot.into_limits(q) is None:
+                depth, worst = _DEPTH[Status.JOINT_LIMITS], Status.JOINT_LIMITS
+        status[i] = worst if depth > _DEPTH[Status.STREAM_BLOCKED] else Status.OUT_OF_REACH
 
     standoff, angle = aim_of(robot, q_out[:, 0], centres, normals)
     return Poses(q_out[:, 0].copy(), status, q_out, standoff, angle, order)
