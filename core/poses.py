@@ -175,7 +175,8 @@ def select_poses(slds: object, robot: Robot, environment_points: np.ndarray | En
                 attempts += 1
                 q0 = seed if seed is not None else aim_seed_joint1(robot, fixed[fixed_idx], Pb[i, c])
                 q, conv, _ = solve_aim(robot, Pb[i, c], Db[i, c], q0, solver.ik)
-                fail = _check(robot, q, conv, env, task)
+                fail = _check(robot, q, conv and _aim_ok(robot, q, centres[i], normals[i], task),
+                              env, task)
                 if isinstance(fail, Status):
                     if _DEPTH[fail] > depth:
                         depth, worst = _DEPTH[fail], fail
@@ -215,6 +216,18 @@ def aim_of(robot: Robot, q: np.ndarray, centres: np.ndarray, normals: np.ndarray
     return standoff, angle
 
 
+def _aim_ok(robot: Robot, q: np.ndarray, centre: np.ndarray, normal: np.ndarray,
+            task: TaskParams) -> bool:
+    """Whether q's stream meets the task (stand-off, angle, aim), by FK: guards the solver."""
+    T = robot.fk(q)
+    p, z = T[:3, 3], T[:3, 2]
+    v = centre - p
+    s = v @ z
+    return (task.standoff_min <= s <= task.standoff_max
+            and -normal @ z >= math.cos(task.max_angle)
+            and np.linalg.norm(v - s * z) <= task.aim_tolerance)
+
+
 def _check(robot: Robot, q: np.ndarray, converged: bool, env: Environment,
            task: TaskParams) -> Status | np.ndarray:
     """The failing stage of an IK result, or the result wrapped into the joint limits."""
@@ -252,7 +265,9 @@ def _candidate_aims(centres: np.ndarray, normals: np.ndarray, base_pos: np.ndarr
     spec: list[tuple[float, float, float]] = [(task.standoff_nominal, 0.0, 0.0)]
     az = [2 * math.pi * j / solver.n_azimuths for j in range(solver.n_azimuths)]
     nonzero = [t * task.max_angle for t in solver.tilts if t > 0]
-    others = sorted({task.standoff_min, task.standoff_max} - {task.standoff_nominal})
+    # Range ends pulled in by 1 mm so IK's 0.1 mm tolerance cannot land outside the range.
+    inset = min(1e-3, (task.standoff_max - task.standoff_min) / 4)
+    others = sorted({task.standoff_min + inset, task.standoff_max - inset} - {task.standoff_nominal})
     if nonzero:
         spec += [(task.standoff_nominal, nonzero[0], a) for a in az]
     spec += [(s, 0.0, 0.0) for s in others]

@@ -1,0 +1,239 @@
+"""core.poses, core.environment and core.joint_thresholds: every pose re-checked independently."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from core.environment import Environment
+from core.joint_thresholds import ThresholdError, derive_joint_thresholds
+from core.params import TABLE1_TAU_Q_DEG, Params
+from core.poses import STATUS_NAMES, PoseError, SolverParams, Status, select_poses
+from core.robot import Robot, base_pose
+from core.task import TaskError, TaskParams
+from tests.robot_checks import independent_aim, independent_self_collision, point_clearance
+
+TASK = TaskParams()
+
+
+@dataclass(frozen=True)
+class Discs:
+    centres: np.ndarray
+    normals: np.ndarray
+
+
+def _wall(rng, x, y0, y1, z0, z1, density=20000.0, noise=0.001):
+    n = int(density * (y1 - y0) * (z1 - z0))
+    return np.c_[x + rng.normal(0, noise, n), rng.uniform(y0, y1, n), rng.uniform(z0, z1, n)]
+
+
+def _transform(T, pts):
+    return pts @ T[:3, :3].T + T[:3, 3]
+
+
+def assert_valid(robot, poses, discs, points, task=TASK, clearance_every=1):
+    """Re-check each OK pose by fresh FK, joint limits, self-collision and coal point distance."""
+    tree = cKDTree(points) if len(points) else None
+    ok = np.nonzero(poses.status == Status.OK)[0]
+    for n, i in enumerate(ok):
+        for q in poses.solutions[i]:
+            if np.isnan(q).any():
+                continue
+            s, ang, miss = independent_aim(robot, q, discs.centres[i], discs.normals[i])
+            assert task.standoff_min - 1e-6 <= s <= task.standoff_max + 1e-6, (i, s)
+            assert ang <= task.max_angle + 1e-6, (i, math.degrees(ang))
+            assert miss <= task.aim_tolerance, (i, miss)
+            assert np.all(q >= robot.lower) and np.all(q <= robot.upper), (i, q)
+            assert not independent_self_collision(robot, q), i
+            if tree is not None and n % clearance_every == 0:
+                d = point_clearance(robot, q, tree, cutoff=task.clearance + 0.01)
+                assert d >= task.clearance - 1e-6, (i, d)
+    assert np.all(np.isnan(poses.q[poses.status != Status.OK]))
+
+
+@pytest.fixture(scope="module")
+def plane_scene():
+    """A 0.8 m square wall patch 1.3 m in front of a robot whose base is not the world origin."""
+    rng = np.random.default_rng(0)
+    T = base_pose(2.0, -1.0, 0.5, math.radians(30.0))
+    pts_b = _wall(rng, 1.3, -0.6, 0.6, 0.1, 1.7)
+    ys, zs = np.meshgrid(np.arange(-0.4, 0.4001, 0.04), np.arange(0.5, 1.3001, 0.04))
+    c_b = np.c_[np.full(ys.size, 1.3), ys.ravel(), zs.ravel()]
+    n_b = np.tile([-1.0, 0.0, 0.0], (len(c_b), 1))
+    discs = Discs(_transform(T, c_b), n_b @ T[:3, :3].T)
+    robot = Robot.default(T)
+    return robot, discs, _transform(T, pts_b), ys.shape
+
+
+def _neighbour_diffs(q, shape):
+    Q = q.reshape(*shape, 6)
+    d = np.concatenate([np.abs(np.diff(Q, axis=0)).reshape(-1, 6), np.abs(np.diff(Q, axis=1)).reshape(-1, 6)])
+    return d[np.all(np.isfinite(d), axis=1)]
+
+
+def test_plane_patch_all_reachable_sl_ds_get_valid_similar_poses(plane_scene):
+    robot, discs, pts, shape = plane_scene
+    poses = select_poses(discs, robot, pts)
+    assert poses.counts()["ok"] == len(discs.centres)
+    assert_valid(robot, poses, discs, pts)
+    d = _neighbour_diffs(poses.q, shape)
+    med = np.degrees(np.median(d.max(axis=1)))
+    per_joint = np.degrees(np.median(d, axis=0))
+    print(f"\nplane: {len(discs.centres)} SLDs 4 cm apart, median largest joint step "
+          f"{med:.2f} deg, per joint {np.round(per_joint, 2)} deg")
+    assert med < 5.0
+    # Neighbours' poses stay within Table 1's thresholds almost everywhere.
+    tau = np.radians(TABLE1_TAU_Q_DEG)
+    assert np.mean(np.all(d <= tau, axis=1)) > 0.95
+
+
+def test_plane_patch_without_neighbour_seeding(plane_scene):
+    robot, discs, pts, shape = plane_scene
+    poses = select_poses(discs, robot, pts, solver=SolverParams(neighbour_seeding=False))
+    assert poses.counts()["ok"] == len(discs.centres)
+    d = _neighbour_diffs(poses.q, shape)
+    print(f"\nplane, no seeding: median largest joint step {np.degrees(np.median(d.max(axis=1))):.2f} deg")
+
+
+def test_known_failures_get_their_status():
+    rng = np.random.default_rng(5)
+    robot = Robot.default()
+    front = _wall(rng, 1.3, -0.6, 0.6, 0.2, 1.6)
+    plate = _wall(rng, 1.2, -0.52, -0.28, 0.88, 1.12)  # 10 cm in front of the blocked target
+    discs = Discs(np.array([[3.5, 0.0, 1.0], [1.3, -0.4, 1.0], [1.3, 0.3, 1.0]]),
+                  np.array([[-1.0, 0, 0], [-1.0, 0, 0], [-1.0, 0, 0]]))
+    poses = select_poses(discs, robot, np.r_[front, plate])
+    assert [STATUS_NAMES[s] for s in poses.status] == ["out_of_reach", "stream_blocked", "ok"]
+    assert_valid(robot, poses, discs, np.r_[front, plate])
+    # The plate is the reason: without it the blocked target is fine.
+    assert select_poses(Discs(discs.centres[1:2], discs.normals[1:2]), robot, front).status[0] == Status.OK
+
+    # Facing away: the back face of a wall between the robot and the target. Alone in free
+    # space the arm can reach round to it; with the wall there, the arm would pass through it.
+    wall = _wall(rng, 0.6, -1.5, 1.5, -0.5, 2.5, density=8000.0)
+    away = Discs(np.array([[0.602, 0.3, 0.7]]), np.array([[1.0, 0.0, 0.0]]))
+    assert select_poses(away, robot, np.zeros((0, 3))).status[0] == Status.OK
+    assert select_poses(away, robot, wall).status[0] == Status.ENVIRONMENT_COLLISION
+
+
+def test_joint_limits_status():
+    lo, up = Robot.default().lower.copy(), Robot.default().upper.copy()
+    lo[0], up[0] = -math.radians(60), math.radians(60)
+    robot = Robot.default()
+    narrow = Robot(robot.urdf_path, joint_limits=(lo, up), home=robot.home)
+    behind = Discs(np.array([[-1.2, 0.1, 1.0]]), np.array([[1.0, 0.0, 0.0]]))
+    assert select_poses(behind, robot, np.zeros((0, 3))).status[0] == Status.OK
+    assert select_poses(behind, narrow, np.zeros((0, 3))).status[0] == Status.JOINT_LIMITS
+
+
+def test_k_distinct_solutions_are_all_valid(plane_scene):
+    robot, discs, pts, _ = plane_scene
+    sub = Discs(discs.centres[::40], discs.normals[::40])
+    poses = select_poses(sub, robot, pts, solver=SolverParams(k=3, max_attempts=60))
+    assert np.all(poses.ok)
+    n_found = np.sum(np.all(np.isfinite(poses.solutions), axis=2), axis=1)
+    assert np.all(n_found >= 2)
+    for sols in poses.solutions:
+        sols = sols[np.all(np.isfinite(sols), axis=1)]
+        for a in range(len(sols)):
+            for b in range(a + 1, len(sols)):
+                assert np.abs(sols[a] - sols[b]).max() > 0.3
+    assert_valid(robot, poses, sub, pts)
+
+
+def test_deterministic_and_frame_invariant(plane_scene):
+    robot, discs, pts, _ = plane_scene
+    sub = Discs(discs.centres[::7], discs.normals[::7])
+    a = select_poses(sub, robot, pts)
+    b = select_poses(sub, robot, pts)
+    np.testing.assert_array_equal(a.q, b.q)
+    np.testing.assert_array_equal(a.order, b.order)
+    # Moving robot, cloud and SLDs together by one rigid motion changes nothing in joint space.
+    M = base_pose(-20.0, 18.0, 6.0, math.radians(-75.0))
+    moved = Robot.default(M @ robot.T_world_base)
+    c = select_poses(Discs(_transform(M, sub.centres), sub.normals @ M[:3, :3].T), moved, _transform(M, pts))
+    np.testing.assert_array_equal(c.status, a.status)
+    np.testing.assert_allclose(c.q, a.q, atol=1e-6)
+
+
+def test_segments_blocked_matches_brute_force():
+    rng = np.random.default_rng(7)
+    pts = rng.uniform(-1, 1, (3000, 3))
+    env = Environment(pts, 0.02)
+    ends = rng.uniform(-1, 1, (300, 3))
+    starts = ends + rng.normal(0, 1, (300, 3)) * 0.3
+    r, ign = 0.03, 0.05
+    got = env.segments_blocked(starts, ends, r, ign)
+    # Brute force: a point blocks when within r of the segment and farther than ign from the end.
+    v = starts - ends
+    L = np.linalg.norm(v, axis=1)
+    u = v / L[:, None]
+    w = pts[None] - ends[:, None]
+    t = np.clip(np.einsum("mnk,mk->mn", w, u), 0, L[:, None])
+    dist = np.linalg.norm(w - t[..., None] * u[:, None], axis=2)
+    far = np.linalg.norm(w, axis=2) > ign + r  # the sampled part starts at ign + r
+    sure = np.any((dist < r * 0.5) & far & (t > ign + r), axis=1)  # well inside the tube
+    never = ~np.any((dist < r) & (np.linalg.norm(w, axis=2) > ign), axis=1)
+    assert np.all(got[sure]) and not np.any(got[never])
+    assert sure.sum() > 20 and never.sum() > 20
+
+
+def test_real_scans_get_poses_for_most_sl_ds(panel, beams):
+    from core.sld import generate_slds
+
+    cases = [("panel", panel, base_pose(-0.2, 0.07, 0.0, math.pi / 2), 0.95),
+             ("beams", beams, base_pose(-1.2, 18.5, 4.9, 0.0), 0.85)]
+    for name, cloud, T, need in cases:
+        slds = generate_slds(cloud.points, cloud.normals)
+        robot = Robot.default(T)
+        poses = select_poses(slds, robot, cloud.points)
+        counts = poses.counts()
+        print(f"\n{name}: {len(slds.centres)} SLDs, {counts}")
+        assert counts["ok"] >= need * len(slds.centres)
+        assert_valid(robot, poses, slds, cloud.points, clearance_every=4)
+
+
+def test_derived_joint_thresholds_match_brute_force_fk(plane_scene):
+    robot, discs, pts, _ = plane_scene
+    poses = select_poses(Discs(discs.centres[::20], discs.normals[::20]), robot, np.zeros((0, 3)))
+    q = poses.q[poses.ok]
+    p = Params()
+    tau = derive_joint_thresholds(robot, p.radius, p.tau_d, q[:1])
+    budget = p.tau_d - p.radius
+    q0 = q[0]
+    p0 = robot.fk(q0)[:3, 3]
+    for k in range(6):
+        if tau[k] >= math.pi - 1e-9:
+            continue
+        for sign in (1, -1):
+            for frac, inside in ((0.999, True), (1.001, False)):
+                dq = np.zeros(6)
+                dq[k] = sign * frac * tau[k]
+                moved = np.linalg.norm(robot.fk(q0 + dq)[:3, 3] - p0)
+                assert (moved <= budget) == inside
+    med = derive_joint_thresholds(robot, p.radius, p.tau_d, q)
+    print("\nderived τq (deg):", np.round(np.degrees(med), 1), "Table 1:", TABLE1_TAU_Q_DEG)
+    # Lower joints move the tool most, so their thresholds are the smallest, as the paper notes.
+    assert med[0] < med[3] and med[1] < med[4] and med[5] >= med[4]
+    with pytest.raises(ThresholdError):
+        derive_joint_thresholds(robot, 0.3, 0.2)
+
+
+def test_bad_inputs_raise_typed_errors():
+    robot = Robot.default()
+    with pytest.raises(PoseError, match="centres"):
+        select_poses(object(), robot, np.zeros((0, 3)))
+    with pytest.raises(PoseError, match=r"\(m, 3\)"):
+        select_poses(Discs(np.zeros((3, 2)), np.zeros((3, 2))), robot, np.zeros((0, 3)))
+    with pytest.raises(PoseError, match="NaN"):
+        select_poses(Discs(np.full((1, 3), np.nan), np.ones((1, 3))), robot, np.zeros((0, 3)))
+    with pytest.raises(TaskError, match="min <= nominal <= max"):
+        TaskParams(standoff_min=0.3, standoff_nominal=0.2)
+    with pytest.raises(PoseError, match="k must"):
+        SolverParams(k=0)
+    empty = select_poses(Discs(np.zeros((0, 3)), np.zeros((0, 3))), robot, np.zeros((0, 3)))
+    assert empty.q.shape == (0, 6)
