@@ -14,6 +14,10 @@ import numpy as np
 TABLE1_TAU_Q_DEG: tuple[float, ...] = (9.0, 10.0, 13.0, 20.0, 20.0, 120.0)
 
 
+#: The four connectivity graphs of section 3.1, in the paper's order.
+GRAPH_NAMES: tuple[str, ...] = ("theta", "d", "p", "q")
+
+
 class ParamsError(ValueError):
     """A parameter value that makes no sense (negative radius, wrong length, ...)."""
 
@@ -37,6 +41,10 @@ class Params:
     """τp, largest mean centre-to-plane distance of connected SLDs (m), equation 16."""
     tau_q: tuple[float, ...] = tuple(math.radians(d) for d in TABLE1_TAU_Q_DEG)
     """τq, largest per-joint angle difference of connected SLDs (rad), joints 1 to 6."""
+    combine: tuple[str, ...] = ("d", "p", "q")
+    """Graphs intersected into the combined graph B of equation 20, from "theta", "d", "p",
+    "q". The paper's equation prints d, p and q. "d" is always included: edges exist only
+    between SLDs within τd, which is what keeps the graphs sparse."""
     min_planarity: float = 4.0
     """Smallest ratio λ_mid / λ_min of a point group's covariance eigenvalues for the
     group to count as planar (section 2.2); λ_max / λ_min is then larger still. A group
@@ -69,6 +77,13 @@ class Params:
         for k, t in enumerate(tau_q, start=1):
             _check_positive(f"tau_q[joint {k}]", t)
         object.__setattr__(self, "tau_q", tau_q)
+        combine = (self.combine,) if isinstance(self.combine, str) else tuple(self.combine)
+        unknown = [c for c in combine if c not in GRAPH_NAMES]
+        if unknown:
+            raise ParamsError(f"combine names graphs from {GRAPH_NAMES}, got unknown {unknown}")
+        if "d" not in combine:
+            raise ParamsError(f"combine must include the centre-distance graph 'd' (edges exist only within tau_d), got {combine}")
+        object.__setattr__(self, "combine", tuple(c for c in GRAPH_NAMES if c in combine))
         _check_positive("min_planarity", self.min_planarity)
         if self.min_planarity < 1.0:
             raise ParamsError(f"min_planarity is a ratio λ_mid/λ_min and must be at least 1, got {self.min_planarity!r}")

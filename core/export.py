@@ -1,0 +1,161 @@
+"""The segment plan a robot cell runs: a versioned JSON file and a CSV of joint waypoints.
+
+Both are written atomically (temporary file, then rename), so a crash never leaves a
+half-written plan behind. ``load_plan`` reads the JSON back and refuses other versions.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from core.atomic import atomic_path
+from core.plan import Metrics, Plan
+from core.segment import ISOLATED
+
+PLAN_FORMAT = "sldseg-plan"
+PLAN_VERSION = 1
+REQUIRED_KEYS = ("format", "version", "n_points", "n_slds", "n_with_pose", "n_segments", "n_isolated",
+                 "params", "robot", "runs", "baseline_order", "metrics")
+CSV_COLUMNS = ("step", "run", "segment", "sld_id", "x", "y", "z", "nx", "ny", "nz",
+               "q1", "q2", "q3", "q4", "q5", "q6")
+
+
+class PlanFileError(ValueError):
+    """A plan file that cannot be read: missing, not a plan, another version, incomplete."""
+
+
+@dataclasses.dataclass(frozen=True)
+class PlanContext:
+    """What a plan file records besides the plan: where it came from and how it was made."""
+
+    n_points: int
+    """Points in the cloud."""
+    centres: np.ndarray
+    """(m, 3) SLD centres (m)."""
+    normals: np.ndarray
+    """(m, 3) SLD unit normals."""
+    q: np.ndarray
+    """(m, 6) poses (rad), NaN rows for SLDs without one."""
+    status_names: tuple[str, ...]
+    """(m,) pose status name of each SLD."""
+    params: Any
+    """core.params.Params."""
+    task: Any
+    """core.task.TaskParams."""
+    robot: dict
+    """Robot description: name, tool_frame, joint_names, T_world_base (4, 4), limits."""
+
+
+def plan_document(plan: Plan, ctx: PlanContext) -> dict:
+    """The plan as a JSON-ready dict (the layout ``write_plan`` saves)."""
+    runs = [
+        {
+            "run": k,
+            "kind": "isolated" if run.segment == ISOLATED else "segment",
+            "segment": int(run.segment),
+            "sld_ids": run.sld_ids.tolist(),
+            "centres": ctx.centres[run.sld_ids].tolist(),
+            "normals": ctx.normals[run.sld_ids].tolist(),
+            "q": ctx.q[run.sld_ids].tolist(),
+        }
+        for k, run in enumerate(plan.runs)
+    ]
+    posed = np.isfinite(ctx.q).all(axis=1)
+    unposed = np.flatnonzero(~posed)
+    segment_ids = {r.segment for r in plan.runs if r.segment != ISOLATED}
+    return {
+        "format": PLAN_FORMAT,
+        "version": PLAN_VERSION,
+        "units": {"length": "m", "angle": "rad", "time": "s", "mass": "kg"},
+        "n_points": int(ctx.n_points),
+        "n_slds": int(len(ctx.centres)),
+        "n_with_pose": int(posed.sum()),
+        "n_segments": len(segment_ids),
+        "n_isolated": sum(1 for r in plan.runs if r.segment == ISOLATED),
+        "params": _jsonable(dataclasses.asdict(ctx.params)),
+        "task": _jsonable(dataclasses.asdict(ctx.task)),
+        "robot": _jsonable(ctx.robot),
+        "runs": runs,
+        "baseline_order": plan.baseline.tolist(),
+        "without_pose": [{"sld_id": int(k), "status": ctx.status_names[k]} for k in unposed],
+        "metrics": {"before": metrics_document(plan.before), "after": metrics_document(plan.after)},
+    }
+
+
+def metrics_document(m: Metrics) -> dict:
+    """Metrics as plain numbers: Table 2's travel, Table 3's joint movement, time, abrasive."""
+    return {
+        "blast_travel_m": m.blast_travel_m,
+        "joint_travel_rad": m.joint_travel_rad.tolist(),
+        "joint_travel_total_rad": m.joint_travel_total_rad,
+        "joint_blasting_rad": m.joint_blasting_rad.tolist(),
+        "joint_linking_rad": m.joint_linking_rad.tolist(),
+        "stream_halts": m.stream_halts,
+        "blast_time_s": m.blast_time_s,
+        "abrasive_kg": m.abrasive_kg,
+    }
+
+
+def write_plan(document: dict, out_dir: str | os.PathLike[str]) -> tuple[Path, Path]:
+    """Write ``plan.json`` and ``waypoints.csv`` into ``out_dir``; returns both paths."""
+    folder = Path(out_dir)
+    folder.mkdir(parents=True, exist_ok=True)
+    json_path, csv_path = folder / "plan.json", folder / "waypoints.csv"
+    with atomic_path(json_path) as tmp:
+        tmp.write_text(json.dumps(document, indent=1, allow_nan=False) + "\n")
+    with atomic_path(csv_path) as tmp:
+        with open(tmp, "w", newline="") as f:
+            writer = csv.writer(f)
+            writer.writerow(CSV_COLUMNS)
+            for row in waypoint_rows(document):
+                writer.writerow(row)
+    return json_path, csv_path
+
+
+def waypoint_rows(document: dict) -> list[list]:
+    """One row per waypoint in execution order, columns ``CSV_COLUMNS``."""
+    rows = []
+    step = 0
+    for run in document["runs"]:
+        for sld, c, n, q in zip(run["sld_ids"], run["centres"], run["normals"], run["q"]):
+            rows.append([step, run["run"], run["segment"], sld, *(f"{v:.9g}" for v in (*c, *n, *q))])
+            step += 1
+    return rows
+
+
+def load_plan(path: str | os.PathLike[str]) -> dict:
+    """Read a ``plan.json`` written by ``write_plan``, checking its format and version."""
+    source = Path(path)
+    if not source.is_file():
+        raise PlanFileError(f"{source}: no such plan file")
+    try:
+        document = json.loads(source.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise PlanFileError(f"{source}: not a JSON plan ({exc})") from None
+    if not isinstance(document, dict) or document.get("format") != PLAN_FORMAT:
+        raise PlanFileError(f"{source}: not an sldseg plan (format {document.get('format') if isinstance(document, dict) else None!r})")
+    if document.get("version") != PLAN_VERSION:
+        raise PlanFileError(f"{source}: plan version {document.get('version')!r}, this sldseg reads {PLAN_VERSION}")
+    missing = [k for k in REQUIRED_KEYS if k not in document]
+    if missing:
+        raise PlanFileError(f"{source}: plan is missing {missing}")
+    return document
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (np.integer, np.floating, np.bool_)):
+        return value.item()
+    return value

@@ -1,0 +1,167 @@
+"""SLD connectivity graphs, the paper's section 3.1 (equations 12 to 20).
+
+Edges only ever join SLDs whose centres are within τd, so the graphs are sparse: candidate
+pairs come from a KD-tree radius query, the four criteria are evaluated on those pairs only,
+and thresholding them is a cheap mask. ``pair_criteria`` is the expensive step, worth caching;
+``edge_masks`` and ``combined_edges`` re-threshold it for any τ at or below its radius.
+``dense_graphs`` builds the n × n binary matrices for display and for reference tests.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+from scipy.spatial import cKDTree
+
+from core.params import GRAPH_NAMES, Params
+
+
+class GraphError(ValueError):
+    """Inputs the graph code cannot use (shapes, thresholds beyond the cached radius)."""
+
+
+@dataclass(frozen=True)
+class PairCriteria:
+    """The four criteria on every pair of SLDs (i < j) with centres within ``radius``.
+
+    SLDs without a pose (NaN rows of q) take part in no pair.
+    """
+
+    n: int
+    """Number of SLDs."""
+    radius: float
+    """Largest centre distance (m) of the pairs kept; any τd up to it can be thresholded."""
+    i: np.ndarray
+    """(e,) int64 first SLD of each pair."""
+    j: np.ndarray
+    """(e,) int64 second SLD, i < j."""
+    theta: np.ndarray
+    """(e,) float64 angle between the normals (rad), equation 12."""
+    d: np.ndarray
+    """(e,) float64 distance between the centres (m), equation 14."""
+    p: np.ndarray
+    """(e,) float64 mean centre-to-plane distance (m), equation 16; inf for perpendicular discs."""
+    dq: np.ndarray
+    """(e, 6) float64 absolute joint differences (rad), equation 18."""
+
+
+def pair_criteria(centres: np.ndarray, normals: np.ndarray, q: np.ndarray, radius: float,
+                  continuous: np.ndarray | None = None) -> PairCriteria:
+    """Criteria of all pairs within ``radius`` (m).
+
+    centres, normals: (n, 3); q: (n, 6) rad with NaN rows for SLDs without a pose;
+    continuous: (6,) bool, joints without limits whose differences wrap at 2π.
+    """
+    centres, normals, q = _check_inputs(centres, normals, q)
+    if not radius > 0:
+        raise GraphError(f"radius must be positive, got {radius!r}")
+    posed = np.flatnonzero(np.isfinite(q).all(axis=1))
+    pairs = cKDTree(centres[posed]).query_pairs(radius, output_type="ndarray")
+    # query_pairs gives a < b, and posed is increasing, so i < j.
+    i, j = posed[pairs[:, 0]], posed[pairs[:, 1]]
+    wrap = np.zeros(6, dtype=np.bool_) if continuous is None else np.asarray(continuous, dtype=np.bool_).reshape(6)
+    theta, d, p, dq = _criteria_kernel(centres, normals, q, i, j, wrap)
+    return PairCriteria(n=len(centres), radius=float(radius), i=i, j=j, theta=theta, d=d, p=p, dq=dq)
+
+
+def joint_differences(qa: np.ndarray, qb: np.ndarray, continuous: np.ndarray | None = None) -> np.ndarray:
+    """|qa - qb| per joint, (e, 6) rad; continuous joints take the shorter way round."""
+    dq = np.abs(np.asarray(qa, dtype=np.float64) - np.asarray(qb, dtype=np.float64))
+    if continuous is not None and np.any(continuous):
+        wrap = np.asarray(continuous, dtype=bool)
+        r = np.mod(dq[:, wrap], 2.0 * np.pi)
+        dq[:, wrap] = np.minimum(r, 2.0 * np.pi - r)
+    return dq
+
+
+def edge_masks(criteria: PairCriteria, params: Params) -> dict[str, np.ndarray]:
+    """(e,) bool mask of each binary graph (equations 13, 15, 17, 19) over the pairs."""
+    if params.tau_d > criteria.radius * (1.0 + 1e-12):
+        raise GraphError(f"tau_d = {params.tau_d} m is beyond the cached pair radius {criteria.radius} m")
+    return {
+        "theta": criteria.theta <= params.tau_theta,
+        "d": criteria.d <= params.tau_d,
+        "p": criteria.p <= params.tau_p,
+        "q": np.all(criteria.dq <= np.asarray(params.tau_q), axis=1),
+    }
+
+
+def combined_edges(criteria: PairCriteria, params: Params) -> tuple[np.ndarray, np.ndarray]:
+    """Edges (i, j), each (k,) int64 with i < j, of the combined graph B (equation 20)."""
+    masks = edge_masks(criteria, params)
+    keep = np.logical_and.reduce([masks[name] for name in params.combine])
+    return criteria.i[keep], criteria.j[keep]
+
+
+def dense_graphs(centres: np.ndarray, normals: np.ndarray, q: np.ndarray, params: Params,
+                 continuous: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """(n, n) bool binary graphs "theta", "d", "p", "q" and their combination "B".
+
+    Built from the sparse pairs, so it costs O(n²) memory only for the output: for display
+    (the paper's figures 8 and 9) and small reference tests. Diagonals are False; SLDs
+    without a pose have no edges.
+    """
+    criteria = pair_criteria(centres, normals, q, params.tau_d, continuous)
+    masks = edge_masks(criteria, params)
+    n = criteria.n
+    out = {}
+    for name in (*GRAPH_NAMES, "B"):
+        keep = masks[name] if name != "B" else np.logical_and.reduce([masks[c] for c in params.combine])
+        g = np.zeros((n, n), dtype=bool)
+        g[criteria.i[keep], criteria.j[keep]] = True
+        out[name] = g | g.T
+    return out
+
+
+@numba.njit(cache=True)
+def _criteria_kernel(centres, normals, q, i, j, wrap):
+    """Equations 12, 14, 16 and 18 on each pair (i[e], j[e]), fused in one pass."""
+    e = i.shape[0]
+    theta = np.empty(e)
+    d = np.empty(e)
+    p = np.empty(e)
+    dq = np.empty((e, 6))
+    two_pi = 2.0 * np.pi
+    for k in range(e):
+        a = i[k]
+        b = j[k]
+        cos = 0.0
+        along_a = 0.0
+        along_b = 0.0
+        dist2 = 0.0
+        for x in range(3):
+            delta = centres[b, x] - centres[a, x]
+            cos += normals[a, x] * normals[b, x]
+            along_a += delta * normals[a, x]
+            along_b += delta * normals[b, x]
+            dist2 += delta * delta
+        theta[k] = np.arccos(min(1.0, max(-1.0, cos)))
+        d[k] = np.sqrt(dist2)
+        # Equation 16: the normal line of b meets plane a at P_b + t n_b with
+        # t = ((P_a - P_b) . n_a) / (n_b . n_a), at distance |t| from P_b; likewise for a.
+        # Perpendicular discs' normals never meet the other plane: inf, never connected.
+        abs_cos = abs(cos)
+        p[k] = 0.5 * (abs(along_a) + abs(along_b)) / abs_cos if abs_cos > 1e-12 else np.inf
+        for x in range(6):
+            r = abs(q[a, x] - q[b, x])
+            if wrap[x]:
+                r = r % two_pi
+                r = min(r, two_pi - r)
+            dq[k, x] = r
+    return theta, d, p, dq
+
+
+def _check_inputs(centres, normals, q):
+    centres = np.asarray(centres, dtype=np.float64)
+    normals = np.asarray(normals, dtype=np.float64)
+    q = np.asarray(q, dtype=np.float64)
+    n = len(centres)
+    if centres.shape != (n, 3) or normals.shape != (n, 3):
+        raise GraphError(f"centres and normals must both be (n, 3), got {centres.shape} and {normals.shape}")
+    if q.shape != (n, 6):
+        raise GraphError(f"q must be ({n}, 6) joint angles, got {q.shape}")
+    if not (np.isfinite(centres).all() and np.isfinite(normals).all()):
+        raise GraphError("centres and normals must be finite")
+    return centres, normals, q

@@ -1,0 +1,52 @@
+"""Clustering SLDs into map segments, the paper's Algorithm 1 (section 3.2).
+
+Algorithm 1's breadth-first search from each unregistered root finds exactly the connected
+components of the combined graph B, so scipy's ``connected_components`` does it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+from core.graphs import combined_edges, pair_criteria
+from core.params import Params
+
+#: Label of an SLD with a pose but no edge in B: blasted on its own, as the paper does.
+ISOLATED = -1
+#: Label of an SLD without a valid pose: left out of graphs and plan, and reported.
+NO_POSE = -2
+
+
+def cluster(n: int, i: np.ndarray, j: np.ndarray, posed: np.ndarray | None = None) -> np.ndarray:
+    """Segment labels (n,) int64 from the edges (i, j) of B.
+
+    Segments are numbered 0, 1, ... by size, largest first (ties: lowest SLD index first);
+    SLDs without an edge get ISOLATED, and SLDs where ``posed`` (n,) is False get NO_POSE.
+    """
+    graph = coo_matrix((np.ones(len(i), dtype=np.int8), (i, j)), shape=(n, n)).tocsr()
+    _, component = connected_components(graph, directed=False)
+    size = np.bincount(component)
+    first = np.full(len(size), n, dtype=np.int64)
+    np.minimum.at(first, component, np.arange(n))
+    segments = np.flatnonzero(size > 1)
+    ranked = segments[np.lexsort((first[segments], -size[segments]))]
+    label_of = np.full(len(size), ISOLATED, dtype=np.int64)
+    label_of[ranked] = np.arange(len(ranked))
+    labels = label_of[component]
+    if posed is not None:
+        labels[~np.asarray(posed, dtype=bool)] = NO_POSE
+    return labels
+
+
+def segment_slds(centres: np.ndarray, normals: np.ndarray, q: np.ndarray, params: Params = Params(),
+                 continuous: np.ndarray | None = None) -> np.ndarray:
+    """Segment labels (n,) int64 of SLDs straight from arrays.
+
+    centres, normals: (n, 3); q: (n, 6) rad, NaN rows for SLDs without a pose.
+    Labels: 0.. segments by size, ISOLATED (-1), NO_POSE (-2).
+    """
+    criteria = pair_criteria(centres, normals, q, params.tau_d, continuous)
+    i, j = combined_edges(criteria, params)
+    return cluster(criteria.n, i, j, posed=np.isfinite(np.asarray(q, dtype=np.float64)).all(axis=1))

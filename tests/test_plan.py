@@ -1,0 +1,97 @@
+"""Blasting order and metrics: coverage, boustrophedon shape, recomputation from waypoints."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from core.params import Params
+from core.plan import PlanError, PlanParams, Run, boustrophedon, cost, link_runs, plan_blasting
+from core.segment import ISOLATED, NO_POSE, segment_slds
+
+
+def two_walls(rng: np.random.Generator):
+    """Two parallel walls 0.5 m apart in x, SLDs 4 cm apart, poses smooth over each wall."""
+    g = np.arange(0.0, 0.6, 0.04)
+    yy, zz = np.meshgrid(g, g)
+    wall = np.c_[np.zeros(yy.size), yy.ravel(), zz.ravel()]
+    centres = np.vstack([wall, wall + [0.5, 0.0, 0.0]])
+    normals = np.vstack([np.tile([1.0, 0, 0], (len(wall), 1)), np.tile([-1.0, 0, 0], (len(wall), 1))])
+    side = np.r_[np.zeros(len(wall)), np.ones(len(wall))]
+    q = np.c_[side * 1.5 + centres[:, 1], centres[:, 2], centres[:, 1] * 0.5, side, -side, centres[:, 2]]
+    q = q + rng.normal(0.0, 0.002, q.shape)
+    return centres, normals, q
+
+
+def test_boustrophedon_rows_alternate_direction():
+    g = np.arange(5) * 0.04
+    xx, yy = np.meshgrid(g * 2.0, g)  # longer along x: rows run along x
+    centres = np.c_[xx.ravel(), yy.ravel(), np.zeros(xx.size)]
+    order = boustrophedon(centres, np.arange(len(centres)), row_spacing=0.04)
+    path = centres[order]
+    rows = np.round(path[:, 1] / 0.04).astype(int)
+    assert (np.diff(rows) >= 0).all() or (np.diff(rows) <= 0).all()
+    steps = np.diff(path[:, 0])
+    same_row = np.diff(rows) == 0
+    directions = np.sign(steps[same_row]).reshape(5, 4)
+    assert (directions == directions[:, :1]).all()
+    assert (directions[1:, 0] == -directions[:-1, 0]).all()
+    # Consecutive rows join at the same end: every step is one grid spacing.
+    expected = ([0.08] * 4 + [0.04]) * 4 + [0.08] * 4
+    assert np.allclose(np.linalg.norm(np.diff(path, axis=0), axis=1), expected)
+
+
+def test_every_posed_sld_is_blasted_exactly_once_and_metrics_add_up():
+    rng = np.random.default_rng(0)
+    centres, normals, q = two_walls(rng)
+    q[[3, 200]] = np.nan
+    labels = segment_slds(centres, normals, q, Params())
+    labels[17] = ISOLATED  # force one isolated SLD
+    plan = plan_blasting(centres, q, labels, radius=0.04)
+    blasted = np.concatenate([r.sld_ids for r in plan.runs])
+    posed = np.flatnonzero(labels != NO_POSE)
+    assert np.array_equal(np.sort(blasted), posed)
+    assert np.array_equal(np.sort(plan.baseline), posed)
+    # Recompute Table 2 and Table 3 by hand from the runs.
+    travel = sum(np.linalg.norm(np.diff(centres[r.sld_ids], axis=0), axis=1).sum() for r in plan.runs)
+    blasting = sum(np.abs(np.diff(q[r.sld_ids], axis=0)).sum(axis=0) for r in plan.runs)
+    linking = sum(np.abs(q[b.sld_ids[0]] - q[a.sld_ids[-1]]) for a, b in zip(plan.runs, plan.runs[1:]))
+    assert plan.after.blast_travel_m == pytest.approx(travel)
+    assert np.allclose(plan.after.joint_blasting_rad, blasting)
+    assert np.allclose(plan.after.joint_linking_rad, linking)
+    assert plan.after.stream_halts == len(plan.runs) - 1
+    assert plan.after.blast_time_s == pytest.approx(travel / 0.03)
+    assert plan.after.abrasive_kg == pytest.approx(travel * 0.5)
+    base = plan.baseline
+    assert plan.before.blast_travel_m == pytest.approx(np.linalg.norm(np.diff(centres[base], axis=0), axis=1).sum())
+    assert np.allclose(plan.before.joint_travel_rad, np.abs(np.diff(q[base], axis=0)).sum(axis=0))
+    assert plan.before.stream_halts == 0
+
+
+def test_segmenting_two_walls_saves_travel_and_joint_motion():
+    centres, normals, q = two_walls(np.random.default_rng(1))
+    labels = segment_slds(centres, normals, q, Params())
+    assert labels.max() + 1 == 2 and (labels >= 0).all()
+    plan = plan_blasting(centres, q, labels, radius=0.04)
+    assert plan.after.blast_travel_m < plan.before.blast_travel_m
+    assert plan.after.joint_travel_total_rad < plan.before.joint_travel_total_rad
+    assert plan.after.stream_halts == 1
+
+
+def test_linking_reverses_a_run_entered_from_its_end():
+    q = np.zeros((4, 6))
+    q[:, 0] = [0.0, 1.0, 3.0, 1.1]  # run A ends at 1.0; run B = [2, 3] is nearer from its end (1.1)
+    runs = link_runs([Run(0, np.array([0, 1])), Run(1, np.array([2, 3]))], q)
+    assert runs[1].sld_ids.tolist() == [3, 2]
+    m = cost(runs, np.zeros((4, 3)), q)
+    assert m.joint_linking_rad[0] == pytest.approx(0.1)
+    assert m.joint_blasting_rad[0] == pytest.approx(1.0 + 1.9)
+
+
+def test_bad_inputs_are_refused():
+    with pytest.raises(PlanError, match="must agree"):
+        plan_blasting(np.zeros((3, 3)), np.zeros((2, 6)), np.zeros(3, dtype=int), 0.04)
+    with pytest.raises(PlanError, match="needs a finite pose"):
+        plan_blasting(np.zeros((1, 3)), np.full((1, 6), np.nan), np.array([0]), 0.04)
+    with pytest.raises(PlanError, match="spot_speed must be positive"):
+        PlanParams(spot_speed=0.0)
