@@ -30,6 +30,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="sldseg", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
     _add_slds_parser(commands)
+    # Imported here: the subcommand modules reuse this module's shared options.
+    from app import cli_poses
+
+    cli_poses.add_parser(commands)
     return parser
 
 
