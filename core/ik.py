@@ -117,7 +117,7 @@ def aim_seed_joint1(robot: Robot, q: np.ndarray, p_target: np.ndarray) -> np.nda
     pin.forwardKinematics(model, data, q)
     M = pin.updateFramePlacement(model, data, robot.tool_frame_id)
     o1 = data.oMi[1]
-    axis = o1.rotation @ _joint_axis(robot)
+    axis = o1.rotation @ robot.joint_axes[0]
     c = o1.translation
 
     def flat(v: np.ndarray) -> np.ndarray:
@@ -130,20 +130,3 @@ def aim_seed_joint1(robot: Robot, q: np.ndarray, p_target: np.ndarray) -> np.nda
     ang = math.atan2(np.cross(a, b) @ axis, a @ b)
     q[0] += ang
     return q
-
-
-def _joint_axis(robot: Robot) -> np.ndarray:
-    """Unit axis (3,) of joint 1 in its own frame."""
-    j = robot.model.joints[1]
-    name = j.shortname()
-    if name.endswith("RX"):
-        return np.array([1.0, 0.0, 0.0])
-    if name.endswith("RY"):
-        return np.array([0.0, 1.0, 0.0])
-    if name.endswith("RZ"):
-        return np.array([0.0, 0.0, 1.0])
-    # Unaligned revolute: read the axis off the motion subspace.
-    data = robot.model.createData()
-    pin.forwardKinematics(robot.model, data, np.zeros(robot.model.nq))
-    ax = np.asarray(data.joints[1].S).reshape(6, -1)[3:, 0]
-    return ax / np.linalg.norm(ax)

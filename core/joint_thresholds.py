@@ -36,7 +36,7 @@ def joint_lever_arms(robot: Robot, q: np.ndarray) -> np.ndarray:
         p = pin.updateFramePlacement(model, data, robot.tool_frame_id).translation
         for k in range(1, 7):
             M = data.oMi[k]
-            axis = M.rotation @ np.asarray(data.joints[k].S).reshape(6, -1)[3:, 0]
+            axis = M.rotation @ robot.joint_axes[k - 1]
             v = p - M.translation
             r[i, k - 1] = np.linalg.norm(v - (v @ axis) * axis)
     return r

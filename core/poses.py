@@ -141,24 +141,31 @@ def select_poses(slds: object, robot: Robot, environment_points: np.ndarray | En
     Pb = P @ R_bw.T + t_bw
     Db = D @ R_bw.T
     reach = _reach_ok(robot, Pb, Db)
-    blocked = np.zeros_like(reach)
-    idx = np.nonzero(reach)
-    blocked[idx] = env.segments_blocked(P[idx], centres[idx[0]], task.stream_radius,
-                                        task.stream_ignore_radius)
-    usable = reach & ~blocked
+    # Stream test: batched for the first reachable aim of every SLD now, for the other aims
+    # of an SLD only when its earlier aims fail (most SLDs never need them).
+    first = np.argmax(reach, axis=1)
+    has = reach.any(axis=1)
+    first_blocked = np.zeros(m, dtype=bool)
+    first_blocked[has] = env.segments_blocked(P[has, first[has]], centres[has], task.stream_radius,
+                                              task.stream_ignore_radius)
 
-    order, tree = _solve_order(centres, robot.T_world_base[:3, 3], solver.seed_radius)
+    def usable_aims(i: int, rest: bool) -> np.ndarray:
+        if not rest:
+            return np.array([first[i]]) if not first_blocked[i] else np.zeros(0, dtype=int)
+        c = np.nonzero(reach[i])[0]
+        c = c[c != first[i]]
+        return c[~env.segments_blocked(P[i, c], np.repeat(centres[i:i + 1], len(c), 0),
+                                       task.stream_radius, task.stream_ignore_radius)]
+
+    order, nbrs = _solve_order(centres, robot.T_world_base[:3, 3], solver.seed_radius)
     fixed = _fixed_seeds(robot, solver.n_fixed_seeds)
     unclamped = replace(solver.ik, clamp=False)
     for i in order:
-        if not reach[i].any():
+        if not has[i]:
             continue  # OUT_OF_REACH
-        if not usable[i].any():
-            status[i] = Status.STREAM_BLOCKED
-            continue
         seeds: list[np.ndarray | None] = []
         if solver.neighbour_seeding:
-            nb = _solved_neighbour(i, centres, tree, status, solver.seed_radius)
+            nb = next((j for j in nbrs[i] if j < m and status[j] == Status.OK), None)
             if nb is not None:
                 seeds.append(q_out[nb, 0])
         seeds += [None] * len(fixed)  # fixed seeds, joint 1 re-aimed per candidate
@@ -166,28 +173,42 @@ def select_poses(slds: object, robot: Robot, environment_points: np.ndarray | En
         depth = _DEPTH[Status.STREAM_BLOCKED]
         worst = Status.STREAM_BLOCKED
         attempts = 0
-        cands = np.nonzero(usable[i])[0]
+        first_aims = usable_aims(i, rest=False)
+        rest_aims: np.ndarray | None = None
+        # Trial order: each seed in turn (the neighbour's first) over every usable aim,
+        # the first aim first. The other aims' stream test waits until they are needed.
+        done = False
         for s_idx, seed in enumerate(seeds):
             fixed_idx = s_idx - (len(seeds) - len(fixed))
-            for c in cands:
-                if attempts >= solver.max_attempts or len(found) >= k:
+            for part in (0, 1):
+                if part == 1 and rest_aims is None:
+                    rest_aims = usable_aims(i, rest=True)
+                for c in (first_aims if part == 0 else rest_aims):
+                    if attempts >= solver.max_attempts or len(found) >= k:
+                        done = True
+                        break
+                    attempts += 1
+                    q0 = seed if seed is not None else aim_seed_joint1(robot, fixed[fixed_idx], Pb[i, c])
+                    q, conv, _ = solve_aim(robot, Pb[i, c], Db[i, c], q0, solver.ik)
+                    fail = _check(robot, q, conv and _aim_ok(robot, q, centres[i], normals[i], task),
+                                  env, task)
+                    if isinstance(fail, Status):
+                        if _DEPTH[fail] > depth:
+                            depth, worst = _DEPTH[fail], fail
+                        continue
+                    if all(np.abs(fail - f).max() > solver.distinct_tolerance for f in found):
+                        found.append(fail)
+                    if k == 1:
+                        done = True
+                        break
+                if done:
                     break
-                attempts += 1
-                q0 = seed if seed is not None else aim_seed_joint1(robot, fixed[fixed_idx], Pb[i, c])
-                q, conv, _ = solve_aim(robot, Pb[i, c], Db[i, c], q0, solver.ik)
-                fail = _check(robot, q, conv and _aim_ok(robot, q, centres[i], normals[i], task),
-                              env, task)
-                if isinstance(fail, Status):
-                    if _DEPTH[fail] > depth:
-                        depth, worst = _DEPTH[fail], fail
-                    continue
-                q = fail
-                if all(np.abs(q - f).max() > solver.distinct_tolerance for f in found):
-                    found.append(q)
-                if k == 1:
-                    break
-            if len(found) >= k or attempts >= solver.max_attempts:
+            if done:
                 break
+        cands = np.concatenate([first_aims, rest_aims if rest_aims is not None else np.zeros(0, int)])
+        if not found and len(cands) == 0 and first_blocked[i]:
+            status[i] = Status.STREAM_BLOCKED
+            continue
         if found:
             status[i] = Status.OK
             q_out[i, :len(found)] = found
@@ -195,7 +216,7 @@ def select_poses(slds: object, robot: Robot, environment_points: np.ndarray | En
         if depth < _DEPTH[Status.JOINT_LIMITS]:
             # Nothing converged within the limits: an unclamped solve tells "beyond the
             # joint limits" apart from "beyond the arm's reach".
-            c = cands[0]
+            c = cands[0] if len(cands) else first[i]
             q0 = aim_seed_joint1(robot, fixed[0], Pb[i, c])
             q, conv, _ = solve_aim(robot, Pb[i, c], Db[i, c], q0, unclamped)
             if conv and robot.into_limits(q) is None:
@@ -307,8 +328,7 @@ def _reach_ok(robot: Robot, Pb: np.ndarray, Db: np.ndarray) -> np.ndarray:
     w_z, w_r = w[2], math.hypot(w[0], w[1])
     arm = sum(np.linalg.norm(model.jointPlacements[j].translation) for j in range(3, 7))
     o1 = data.oMi[1]
-    from core.ik import _joint_axis
-    a = o1.rotation @ _joint_axis(robot)
+    a = o1.rotation @ robot.joint_axes[0]
     c1 = o1.translation
     o2 = data.oMi[2].translation - c1
     h2 = o2 @ a
@@ -322,8 +342,12 @@ def _reach_ok(robot: Robot, Pb: np.ndarray, Db: np.ndarray) -> np.ndarray:
 
 
 def _solve_order(centres: np.ndarray, base_pos: np.ndarray, radius: float
-                 ) -> tuple[np.ndarray, cKDTree]:
-    """Breadth-first order over the radius graph, components by distance of their root to the base."""
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Breadth-first order over the radius graph, components by distance of their root to the base.
+
+    Also returns each SLD's up to 8 nearest neighbours within `radius` (m, 8), nearest
+    first, padded with m.
+    """
     tree = cKDTree(centres)
     pairs = tree.query_pairs(radius, output_type="ndarray")
     m = len(centres)
@@ -337,17 +361,9 @@ def _solve_order(centres: np.ndarray, base_pos: np.ndarray, radius: float
         roots.append(members[np.argmin(d_base[members])])  # argmin: first index on ties
     roots.sort(key=lambda r: (d_base[r], r))
     order = [breadth_first_order(g, r, directed=False, return_predecessors=False) for r in roots]
-    return np.concatenate(order).astype(np.int64), tree
-
-
-def _solved_neighbour(i: int, centres: np.ndarray, tree: cKDTree, status: np.ndarray,
-                      radius: float) -> int | None:
-    """Nearest SLD within `radius` of SLD i that already has a pose, or None."""
-    _, nbs = tree.query(centres[i], k=9, distance_upper_bound=radius)
-    for j in np.atleast_1d(nbs)[1:]:
-        if j < len(centres) and status[j] == Status.OK:
-            return int(j)
-    return None
+    _, nbrs = tree.query(centres, k=min(9, m), distance_upper_bound=radius)
+    nbrs = np.asarray(nbrs).reshape(m, -1)[:, 1:]  # drop self; m marks "no neighbour"
+    return np.concatenate(order).astype(np.int64), nbrs
 
 
 def _fixed_seeds(robot: Robot, n: int) -> list[np.ndarray]:

@@ -137,6 +137,10 @@ class Robot:
         self.home = np.clip(np.zeros(6) if home is None else np.asarray(home, float).reshape(6),
                             self.lower, self.upper)
         self.T_world_base = np.eye(4) if T_world_base is None else _check_T(T_world_base)
+        pin.forwardKinematics(model, self.data, self.home)
+        #: (6, 3) unit axis of each joint in its own joint frame.
+        self.joint_axes = np.array([np.asarray(self.data.joints[k].S).reshape(6, -1)[3:, 0]
+                                    for k in range(1, 7)])
 
         # Geometry on the universe joint is the fixed base: placing it is the user's call,
         # so it is checked against the arm but not against the environment.

@@ -1,0 +1,91 @@
+"""Pose selection speed: SLDs solved per second with collision checking, seeding on vs off.
+
+Scene: a 2,000-SLD girder section in front of the KR16-2 (web 1.3 m ahead, a top flange
+whose underside faces the robot's nozzle, a bottom flange facing up), 100k cloud points,
+all checks on (reach, stream, IK, joint limits, self-collision, octree clearance). One core.
+Prints SLDs/s with and without neighbour seeding and their ratio, plus the bundled real scans.
+
+    .venv/bin/python bench/bench_poses.py
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from core.environment import Environment
+from core.poses import SolverParams, select_poses
+from core.robot import Robot, base_pose
+
+SCANS = Path(__file__).resolve().parents[1] / "assets" / "scans"
+
+
+@dataclass(frozen=True)
+class Discs:
+    centres: np.ndarray
+    normals: np.ndarray
+
+
+def girder(n_points: int = 100_000, n_slds: int = 2000, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    # Web x = 1.3, y in [-0.8, 0.8], z in [0.3, 1.5]; flanges 0.3 m deep towards the robot.
+    a_web, a_fl = 1.6 * 1.2, 1.6 * 0.3
+    share = np.array([a_web, a_fl, a_fl]) / (a_web + 2 * a_fl)
+    n = (share * n_points).astype(int)
+    web = np.c_[np.full(n[0], 1.3), rng.uniform(-0.8, 0.8, n[0]), rng.uniform(0.3, 1.5, n[0])]
+    top = np.c_[rng.uniform(1.0, 1.3, n[1]), rng.uniform(-0.8, 0.8, n[1]), np.full(n[1], 1.5)]
+    bot = np.c_[rng.uniform(1.0, 1.3, n[2]), rng.uniform(-0.8, 0.8, n[2]), np.full(n[2], 0.3)]
+    pts = np.r_[web, top, bot] + rng.normal(0, 0.001, (n.sum(), 3))
+    m = (share * n_slds).round().astype(int)
+    m[0] += n_slds - m.sum()
+    c = np.r_[
+        np.c_[np.full(m[0], 1.3), rng.uniform(-0.75, 0.75, m[0]), rng.uniform(0.35, 1.45, m[0])],
+        np.c_[rng.uniform(1.03, 1.27, m[1]), rng.uniform(-0.75, 0.75, m[1]), np.full(m[1], 1.5)],
+        np.c_[rng.uniform(1.03, 1.27, m[2]), rng.uniform(-0.75, 0.75, m[2]), np.full(m[2], 0.3)]]
+    nrm = np.r_[np.tile([-1.0, 0, 0], (m[0], 1)), np.tile([0, 0, -1.0], (m[1], 1)),
+                np.tile([0, 0, 1.0], (m[2], 1))]
+    return Discs(c, nrm), pts
+
+
+def run(discs, robot, env, seeding: bool, repeats: int = 3):
+    best = math.inf
+    for _ in range(repeats):
+        t = time.perf_counter()
+        poses = select_poses(discs, robot, env, solver=SolverParams(neighbour_seeding=seeding))
+        best = min(best, time.perf_counter() - t)
+    return len(discs.centres) / best, poses
+
+
+def main() -> None:
+    robot = Robot.default()
+    discs, pts = girder()
+    t = time.perf_counter()
+    env = Environment(pts, SolverParams().octree_resolution)
+    print(f"girder: {len(pts)} points, octree + KD-tree built in {1e3 * (time.perf_counter() - t):.0f} ms")
+    rates = {}
+    for seeding in (True, False):
+        rate, poses = run(discs, robot, env, seeding)
+        rates[seeding] = rate
+        print(f"  seeding {'on ' if seeding else 'off'}: {len(discs.centres)} SLDs, {rate:7.0f} SLDs/s  {poses.counts()}")
+    print(f"  ratio on/off: {rates[True] / rates[False]:.2f}")
+
+    from core.cloud import load_cloud
+    from core.sld import generate_slds
+    for name, base in (("scanned_panel_with_hole.ply", (-0.2, 0.07, 0.0, math.pi / 2)),
+                       ("steel_beams_tls.txt", (-1.2, 18.5, 4.9, 0.0))):
+        cloud = load_cloud(SCANS / name)
+        slds = generate_slds(cloud.points, cloud.normals)
+        r = Robot.default(base_pose(*base))
+        env = Environment(cloud.points, SolverParams().octree_resolution)
+        for seeding in (True, False):
+            rate, poses = run(slds, r, env, seeding)
+            print(f"{name}: seeding {'on ' if seeding else 'off'} {len(slds.centres)} SLDs, "
+                  f"{rate:7.0f} SLDs/s  ok {poses.counts()['ok']}")
+
+
+if __name__ == "__main__":
+    main()
