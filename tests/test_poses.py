@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -237,3 +238,24 @@ def test_bad_inputs_raise_typed_errors():
         SolverParams(k=0)
     empty = select_poses(Discs(np.zeros((0, 3)), np.zeros((0, 3))), robot, np.zeros((0, 3)))
     assert empty.q.shape == (0, 6)
+
+
+def test_cli_poses_writes_npz(tmp_path, capsys):
+    import argparse
+
+    from app import cli_poses
+
+    parser = argparse.ArgumentParser()
+    cli_poses.add_parser(parser.add_subparsers(dest="command"))
+    out = tmp_path / "poses.npz"
+    args = parser.parse_args(["poses", "--base", "-0.2", "0.07", "0", "90", "--out", str(out)])
+    assert cli_poses.run(args) == 0
+    text = capsys.readouterr().out
+    d = np.load(out)
+    assert d["q"].shape == (len(d["status"]), 6)
+    assert list(d["status_names"]) == list(STATUS_NAMES)
+    n_ok = int(np.sum(d["status"] == Status.OK))
+    assert re.search(rf"^\s*ok\s+{n_ok}\s", text, re.M) and n_ok > 0.9 * len(d["status"])
+    assert np.all(np.isnan(d["q"][d["status"] != Status.OK]))
+    with pytest.raises(ValueError, match="--tool-frame"):
+        cli_poses.run(parser.parse_args(["poses", "--robot", "x.urdf"]))
