@@ -7,7 +7,6 @@ import xml.etree.ElementTree as ET
 
 import coal
 import numpy as np
-import pinocchio as pin
 import pytest
 from scipy.spatial import cKDTree
 
