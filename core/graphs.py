@@ -76,23 +76,38 @@ def joint_differences(qa: np.ndarray, qb: np.ndarray, continuous: np.ndarray | N
     return dq
 
 
-def edge_masks(criteria: PairCriteria, params: Params) -> dict[str, np.ndarray]:
-    """(e,) bool mask of each binary graph (equations 13, 15, 17, 19) over the pairs."""
+def edge_masks(criteria: PairCriteria, params: Params, names: tuple[str, ...] = GRAPH_NAMES) -> dict[str, np.ndarray]:
+    """(e,) bool mask of each binary graph in ``names`` (equations 13, 15, 17, 19) over the pairs."""
     if params.tau_d > criteria.radius * (1.0 + 1e-12):
         raise GraphError(f"tau_d = {params.tau_d} m is beyond the cached pair radius {criteria.radius} m")
-    return {
-        "theta": criteria.theta <= params.tau_theta,
-        "d": criteria.d <= params.tau_d,
-        "p": criteria.p <= params.tau_p,
-        "q": np.all(criteria.dq <= np.asarray(params.tau_q), axis=1),
+    tests = {
+        "theta": lambda: criteria.theta <= params.tau_theta,
+        "d": lambda: criteria.d <= params.tau_d,
+        "p": lambda: criteria.p <= params.tau_p,
+        "q": lambda: _all_joints_within(criteria.dq, np.asarray(params.tau_q, dtype=np.float64)),
     }
+    return {name: tests[name]() for name in names}
 
 
 def combined_edges(criteria: PairCriteria, params: Params) -> tuple[np.ndarray, np.ndarray]:
     """Edges (i, j), each (k,) int64 with i < j, of the combined graph B (equation 20)."""
-    masks = edge_masks(criteria, params)
-    keep = np.logical_and.reduce([masks[name] for name in params.combine])
+    masks = edge_masks(criteria, params, params.combine)
+    keep = np.logical_and.reduce(list(masks.values()))
     return criteria.i[keep], criteria.j[keep]
+
+
+@numba.njit(cache=True)
+def _all_joints_within(dq, tau_q):
+    """(e,) bool: every joint difference of a pair within its threshold (equation 19)."""
+    out = np.empty(dq.shape[0], dtype=np.bool_)
+    for k in range(dq.shape[0]):
+        ok = True
+        for x in range(dq.shape[1]):
+            if dq[k, x] > tau_q[x]:
+                ok = False
+                break
+        out[k] = ok
+    return out
 
 
 def dense_graphs(centres: np.ndarray, normals: np.ndarray, q: np.ndarray, params: Params,

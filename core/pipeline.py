@@ -1,0 +1,143 @@
+"""The method end to end, each stage cached by the parameters it depends on.
+
+cloud ─▶ SLDs (μ, n_min, planarity, seed) ─▶ poses (+ robot base, task) ─▶ pair criteria
+(+ pair radius) ─▶ labels and plan (+ τθ, τd, τp, τq, combined graphs)
+
+Moving a τ re-runs only the last stage; moving μ re-runs everything after the cloud; moving
+the robot's base re-runs poses onward. A ``Pipeline`` holds one cloud and one robot; it is
+not thread-safe (the app runs one at a time per session).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from core.cloud import Cloud
+from core.graphs import PairCriteria, combined_edges, pair_criteria
+from core.params import Params
+from core.plan import Plan, PlanParams, plan_blasting
+from core.poses import Poses, SolverParams, select_poses
+from core.robot import Robot
+from core.segment import cluster
+from core.sld import SLDs, generate_slds
+from core.task import TaskParams
+
+#: Params fields that SLD generation depends on; the others only affect graphs.
+SLD_FIELDS = ("radius", "n_min", "min_planarity", "plane_tolerance", "seed_attempts", "seed")
+
+Progress = Callable[[str, float], None]
+"""Called with a stage name and its completed fraction in [0, 1]."""
+
+
+@dataclass(frozen=True)
+class Result:
+    """Everything one run of the pipeline produced."""
+
+    params: Params
+    slds: SLDs
+    poses: Poses
+    criteria: PairCriteria
+    labels: np.ndarray
+    """(m,) segment labels: 0.. by size, ISOLATED (-1), NO_POSE (-2)."""
+    plan: Plan
+    seconds: dict[str, float]
+    """Wall time of each stage that ran (cached stages are absent)."""
+
+    @property
+    def n_segments(self) -> int:
+        return int(self.labels.max(initial=-1) + 1)
+
+    @property
+    def n_isolated(self) -> int:
+        return int(np.count_nonzero(self.labels == -1))
+
+
+class Pipeline:
+    """Runs and caches the method's stages for one cloud and one robot."""
+
+    def __init__(self, cloud: Cloud, robot: Robot, task: TaskParams = TaskParams(),
+                 solver: SolverParams = SolverParams(), plan_params: PlanParams = PlanParams(),
+                 pair_radius: float = 0.0) -> None:
+        """``pair_radius`` (m): candidate pairs are kept up to max(τd, pair_radius), so that
+        raising τd up to it needs no new KD-tree query."""
+        self.cloud = cloud
+        self.robot = robot
+        self.task = task
+        self.solver = solver
+        self.plan_params = plan_params
+        self.pair_radius = float(pair_radius)
+        self._slds: tuple[tuple, SLDs] | None = None
+        self._poses: tuple[tuple, Poses] | None = None
+        self._criteria: tuple[tuple, PairCriteria] | None = None
+        self._result: tuple[tuple, Result] | None = None
+
+    def set_base(self, T_world_base: np.ndarray) -> None:
+        """Move the robot's base (4, 4) in the cloud's frame; poses are recomputed next run."""
+        self.robot.T_world_base = np.asarray(T_world_base, dtype=np.float64).copy()
+
+    def set_task(self, task: TaskParams) -> None:
+        self.task = task
+
+    def run(self, params: Params = Params(), progress: Progress | None = None) -> Result:
+        """Run what the parameters require, reusing every stage whose inputs did not change."""
+        report = progress or (lambda stage, fraction: None)
+        seconds: dict[str, float] = {}
+
+        slds_key = tuple(getattr(params, f) for f in SLD_FIELDS)
+        if self._slds is None or self._slds[0] != slds_key:
+            report("slds", 0.0)
+            t = time.perf_counter()
+            self._slds = (slds_key, generate_slds(self.cloud.points, self.cloud.normals, params))
+            seconds["slds"] = time.perf_counter() - t
+        slds = self._slds[1]
+
+        poses_key = (slds_key, self.robot.T_world_base.tobytes(), self.task, self.solver)
+        if self._poses is None or self._poses[0] != poses_key:
+            report("poses", 0.0)
+            t = time.perf_counter()
+            self._poses = (poses_key, select_poses(slds, self.robot, self.cloud.points, self.task, self.solver))
+            seconds["poses"] = time.perf_counter() - t
+        poses = self._poses[1]
+
+        radius = max(params.tau_d, self.pair_radius)
+        cached = self._criteria
+        if cached is None or cached[0][0] != poses_key or cached[1].radius < params.tau_d:
+            report("graphs", 0.0)
+            t = time.perf_counter()
+            self._criteria = ((poses_key, radius), pair_criteria(slds.centres, slds.normals, poses.q, radius))
+            seconds["pairs"] = time.perf_counter() - t
+        criteria = self._criteria[1]
+
+        result_key = (self._criteria[0], params)
+        if self._result is not None and self._result[0] == result_key:
+            return self._result[1]
+        report("segments", 0.0)
+        t = time.perf_counter()
+        i, j = combined_edges(criteria, params)
+        labels = cluster(criteria.n, i, j, posed=poses.ok)
+        seconds["segments"] = time.perf_counter() - t
+        t = time.perf_counter()
+        plan = plan_blasting(slds.centres, poses.q, labels, params.radius, self.plan_params)
+        seconds["plan"] = time.perf_counter() - t
+        report("done", 1.0)
+        result = Result(params=params, slds=slds, poses=poses, criteria=criteria, labels=labels,
+                        plan=plan, seconds=seconds)
+        self._result = (result_key, result)
+        return result
+
+
+def robot_description(robot: Robot) -> dict:
+    """What a plan file records of the robot (no local paths: the URDF's file name only)."""
+    return {
+        "urdf": robot.urdf_path.name,
+        "tool_frame": robot.tool_frame,
+        "joint_names": list(robot.joint_names),
+        "T_world_base": robot.T_world_base.tolist(),
+        "lower_rad": robot.lower.tolist(),
+        "upper_rad": robot.upper.tolist(),
+    }
+
