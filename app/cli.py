@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import sys
 import time
 from pathlib import Path
 
-from core.params import Params, ParamsError
+from core.params import GRAPH_NAMES, Params, ParamsError
 
 ASSETS = Path(__file__).resolve().parent.parent / "assets"
 DEMO_CLOUD = ASSETS / "scans" / "scanned_panel_with_hole.ply"
@@ -31,9 +32,10 @@ def build_parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", required=True)
     _add_slds_parser(commands)
     # Imported here: the subcommand modules reuse this module's shared options.
-    from app import cli_poses
+    from app import cli_plan, cli_poses
 
     cli_poses.add_parser(commands)
+    cli_plan.add_parser(commands)
     return parser
 
 
@@ -49,9 +51,29 @@ def add_sld_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=defaults.seed, help="seed of the seed-point choice (default 0)")
 
 
+def add_graph_arguments(parser: argparse.ArgumentParser) -> None:
+    """Thresholds of the connectivity graphs (section 3.1), in the paper's units."""
+    d = Params()
+    parser.add_argument("--tau-theta", type=float, default=math.degrees(d.tau_theta), metavar="DEG",
+                        help="largest normal angle of connected SLDs, degrees (default 5)")
+    parser.add_argument("--tau-d", type=float, default=d.tau_d, metavar="M",
+                        help="largest centre distance of connected SLDs, metres (default 0.2)")
+    parser.add_argument("--tau-p", type=float, default=d.tau_p, metavar="M",
+                        help="largest mean centre-to-plane distance, metres (default 0.05)")
+    parser.add_argument("--tau-q", type=float, nargs=6, default=d.tau_q_deg, metavar="DEG",
+                        help="largest joint differences, degrees (default 9 10 13 20 20 120)")
+    parser.add_argument("--combine", nargs="+", default=list(d.combine), choices=GRAPH_NAMES,
+                        help="graphs intersected into the combined graph (default d p q, equation 20)")
+
+
 def params_from_args(args: argparse.Namespace) -> Params:
+    """Params from the SLD options, and from the graph options where the command has them."""
+    kwargs = dict(radius=args.radius, n_min=args.n_min, min_planarity=args.min_planarity, seed=args.seed)
+    if hasattr(args, "tau_d"):
+        kwargs.update(tau_theta=math.radians(args.tau_theta), tau_d=args.tau_d, tau_p=args.tau_p,
+                      tau_q=tuple(math.radians(t) for t in args.tau_q), combine=tuple(args.combine))
     try:
-        return Params(radius=args.radius, n_min=args.n_min, min_planarity=args.min_planarity, seed=args.seed)
+        return Params(**kwargs)
     except ParamsError as exc:
         raise ParamsError(f"bad parameter: {exc}") from None
 

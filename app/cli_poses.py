@@ -10,12 +10,11 @@ from pathlib import Path
 import numpy as np
 
 from app.cli import DEMO_CLOUD, add_sld_arguments, params_from_args
-from core.task import TaskParams
+from app.options import add_robot_arguments, add_task_arguments, robot_from_args, task_from_args
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Register `poses` on an argparse subparsers object."""
-    t = TaskParams()
     p = subparsers.add_parser(
         "poses", help="select a collision-free blasting pose for every SLD",
         description="Generate SLDs from a cloud, then pick a manipulator pose for each that aims "
@@ -23,23 +22,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("cloud", nargs="?", type=Path, default=DEMO_CLOUD,
                    help="point cloud or mesh file; default: the bundled scanned panel")
     add_sld_arguments(p)
-    p.add_argument("--robot", type=Path, default=None, metavar="URDF",
-                   help="6-DOF URDF (default: KUKA KR16-2 from rtb-data with the venturi nozzle)")
-    p.add_argument("--tool-frame", default=None, metavar="NAME",
-                   help="TCP frame, stream along its +z (default nozzle_exit; required with --robot "
-                        "unless --mount-nozzle-on is given)")
-    p.add_argument("--mount-nozzle-on", default=None, metavar="FRAME",
-                   help="with --robot: mount assets/robots/venturi_nozzle.urdf on this flange frame")
-    p.add_argument("--base", type=float, nargs=4, default=(0.0, 0.0, 0.0, 0.0),
-                   metavar=("X", "Y", "Z", "YAW"),
-                   help="robot base in the cloud frame: position (m) and yaw about z (degrees)")
-    p.add_argument("--standoff", type=float, nargs=3, metavar=("MIN", "NOMINAL", "MAX"),
-                   default=(t.standoff_min, t.standoff_nominal, t.standoff_max),
-                   help="stream length range in metres (default 0.15 0.20 0.30)")
-    p.add_argument("--max-angle", type=float, default=math.degrees(t.max_angle), metavar="DEG",
-                   help="largest angle between stream and inverse normal, degrees (default 30)")
-    p.add_argument("--clearance", type=float, default=t.clearance, metavar="M",
-                   help="clearance of arm and nozzle to the cloud, metres (default 0.03)")
+    add_robot_arguments(p)
+    add_task_arguments(p)
     p.add_argument("-k", type=int, default=1, help="distinct valid poses kept per SLD (default 1)")
     p.add_argument("--no-seeding", action="store_true", help="do not seed from solved neighbours")
     p.add_argument("--out", type=Path, default=None, metavar="FILE",
@@ -53,28 +37,15 @@ def run(args: argparse.Namespace) -> int:
     from core.joint_thresholds import derive_joint_thresholds
     from core.params import TABLE1_TAU_Q_DEG
     from core.poses import STATUS_NAMES, SolverParams, select_poses
-    from core.robot import NOZZLE_TCP, Robot, base_pose
     from core.sld import generate_slds
 
     if args.out is not None and args.out.suffix.lower() != ".npz":
         raise ValueError(f"{args.out}: poses are written as .npz, got {args.out.suffix!r}")
     params = params_from_args(args)
-    task = TaskParams(standoff_min=args.standoff[0], standoff_nominal=args.standoff[1],
-                      standoff_max=args.standoff[2], max_angle=math.radians(args.max_angle),
-                      clearance=args.clearance)
+    task = task_from_args(args)
     solver = SolverParams(k=args.k, neighbour_seeding=not args.no_seeding)
+    robot = robot_from_args(args)
     x, y, z, yaw = args.base
-    T = base_pose(x, y, z, math.radians(yaw))
-    if args.robot is None:
-        robot = Robot.default(T)
-        if args.tool_frame not in (None, NOZZLE_TCP):
-            robot = Robot(robot.urdf_path, args.tool_frame, mount_nozzle_on="tool0", T_world_base=T,
-                          home=robot.home)
-    else:
-        tool = args.tool_frame or (NOZZLE_TCP if args.mount_nozzle_on else None)
-        if tool is None:
-            raise ValueError("--robot needs --tool-frame NAME (or --mount-nozzle-on FRAME)")
-        robot = Robot(args.robot, tool, mount_nozzle_on=args.mount_nozzle_on, T_world_base=T)
 
     t0 = time.perf_counter()
     cloud = load_cloud(args.cloud, n_min=params.n_min)

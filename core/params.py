@@ -63,19 +63,19 @@ class Params:
     """Voxel edge (m): μ / √3, the largest voxel the paper's rule μ ≥ √3 × voxel allows."""
 
     def __post_init__(self) -> None:
-        _check_positive("radius", self.radius)
+        check_positive("radius", self.radius)
         if not isinstance(self.n_min, (int, np.integer)) or self.n_min < 3:
             raise ParamsError(f"n_min must be an integer of at least 3 (PCA needs 3 points), got {self.n_min!r}")
-        _check_positive("tau_theta", self.tau_theta)
+        check_positive("tau_theta", self.tau_theta)
         if self.tau_theta > math.pi:
             raise ParamsError(f"tau_theta is an angle in radians up to pi, got {self.tau_theta!r}")
-        _check_positive("tau_d", self.tau_d)
-        _check_positive("tau_p", self.tau_p)
+        check_positive("tau_d", self.tau_d)
+        check_positive("tau_p", self.tau_p)
         tau_q = tuple(float(t) for t in np.asarray(self.tau_q, dtype=float).ravel())
         if len(tau_q) != 6:
             raise ParamsError(f"tau_q needs one threshold per joint (6), got {len(tau_q)}: {self.tau_q!r}")
         for k, t in enumerate(tau_q, start=1):
-            _check_positive(f"tau_q[joint {k}]", t)
+            check_positive(f"tau_q[joint {k}]", t)
         object.__setattr__(self, "tau_q", tau_q)
         combine = (self.combine,) if isinstance(self.combine, str) else tuple(self.combine)
         unknown = [c for c in combine if c not in GRAPH_NAMES]
@@ -84,11 +84,11 @@ class Params:
         if "d" not in combine:
             raise ParamsError(f"combine must include the centre-distance graph 'd' (edges exist only within tau_d), got {combine}")
         object.__setattr__(self, "combine", tuple(c for c in GRAPH_NAMES if c in combine))
-        _check_positive("min_planarity", self.min_planarity)
+        check_positive("min_planarity", self.min_planarity)
         if self.min_planarity < 1.0:
             raise ParamsError(f"min_planarity is a ratio λ_mid/λ_min and must be at least 1, got {self.min_planarity!r}")
         if self.plane_tolerance is not None:
-            _check_positive("plane_tolerance", self.plane_tolerance)
+            check_positive("plane_tolerance", self.plane_tolerance)
         if not isinstance(self.seed_attempts, (int, np.integer)) or self.seed_attempts < 1:
             raise ParamsError(f"seed_attempts must be a positive integer, got {self.seed_attempts!r}")
         if not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
@@ -106,10 +106,11 @@ class Params:
         return tuple(math.degrees(t) for t in self.tau_q)
 
 
-def _check_positive(name: str, value: object) -> None:
+def check_positive(name: str, value: object, error: type[ValueError] = ParamsError) -> None:
+    """Raise ``error`` naming ``name`` unless ``value`` is a positive finite number."""
     try:
         v = float(value)  # type: ignore[arg-type]
     except (TypeError, ValueError):
-        raise ParamsError(f"{name} must be a number, got {value!r}") from None
+        raise error(f"{name} must be a number, got {value!r}") from None
     if not math.isfinite(v) or v <= 0.0:
-        raise ParamsError(f"{name} must be a positive finite number, got {value!r}")
+        raise error(f"{name} must be a positive finite number, got {value!r}")

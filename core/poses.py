@@ -136,7 +136,6 @@ def select_poses(slds: object, robot: Robot, environment_points: np.ndarray | En
 
     # Candidate aims, world frame: nozzle exit P (m, c, 3) and stream direction D (m, c, 3).
     P, D = _candidate_aims(centres, normals, robot.T_world_base[:3, 3], task, solver)
-    n_c = P.shape[1]
     R_bw, t_bw = robot.T_base_world[:3, :3], robot.T_base_world[:3, 3]
     Pb = P @ R_bw.T + t_bw
     Db = D @ R_bw.T

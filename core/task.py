@@ -11,6 +11,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from core.params import check_positive
+
 
 class TaskError(ValueError):
     """Task parameters that make no sense (inverted stand-off range, negative margin, ...)."""
@@ -57,9 +59,4 @@ class TaskParams:
 
 
 def _positive(name: str, value: object) -> None:
-    try:
-        v = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        raise TaskError(f"{name} must be a number, got {value!r}") from None
-    if not math.isfinite(v) or v <= 0.0:
-        raise TaskError(f"{name} must be a positive finite number, got {value!r}")
+    check_positive(name, value, TaskError)

@@ -44,3 +44,24 @@ def test_slds_reports_errors_without_a_traceback(tmp_path, capsys):
     assert "radius must be a positive" in capsys.readouterr().err
     assert main(["slds", str(SCANS / "steel_beams_tls.txt"), "--out", str(tmp_path / "x.csv")]) == 2
     assert "unknown SLD file type" in capsys.readouterr().err
+
+
+def test_plan_writes_a_valid_plan_and_prints_both_tables(tmp_path, capsys):
+    from core.export import load_plan
+
+    out = tmp_path / "plan"
+    assert main(["plan", str(SCANS / "scanned_panel_with_hole.ply"), "--base", "-0.2", "0.07", "0", "90",
+                 "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "Table 2: blast spot travel" in text and "Table 3: joint movement" in text
+    doc = load_plan(out / "plan.json")
+    assert doc["n_points"] == 29768
+    assert doc["n_with_pose"] <= doc["n_slds"]
+    assert doc["n_with_pose"] > 0.9 * doc["n_slds"]
+    assert re.search(rf"^segments\s+{doc['n_segments']}, isolated SLDs {doc['n_isolated']}$", text, re.M)
+    for when in ("before", "after"):
+        m = doc["metrics"][when]
+        assert len(m["joint_travel_rad"]) == 6
+        assert m["joint_travel_total_rad"] == sum(m["joint_travel_rad"])
+    assert doc["metrics"]["after"]["blast_travel_m"] <= doc["metrics"]["before"]["blast_travel_m"]
+    assert (out / "waypoints.csv").read_text().count("\n") == doc["n_with_pose"] + 1
