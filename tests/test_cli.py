@@ -5,6 +5,7 @@ from __future__ import annotations
 import re
 
 import numpy as np
+import pytest
 
 from app.cli import main
 from core.cloud import load_cloud
@@ -62,6 +63,6 @@ def test_plan_writes_a_valid_plan_and_prints_both_tables(tmp_path, capsys):
     for when in ("before", "after"):
         m = doc["metrics"][when]
         assert len(m["joint_travel_rad"]) == 6
-        assert m["joint_travel_total_rad"] == sum(m["joint_travel_rad"])
+        assert m["joint_travel_total_rad"] == pytest.approx(sum(m["joint_travel_rad"]))
     assert doc["metrics"]["after"]["blast_travel_m"] <= doc["metrics"]["before"]["blast_travel_m"]
     assert (out / "waypoints.csv").read_text().count("\n") == doc["n_with_pose"] + 1
