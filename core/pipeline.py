@@ -99,7 +99,8 @@ class Pipeline:
         if self._poses is None or self._poses[0] != poses_key:
             report("poses", 0.0)
             t = time.perf_counter()
-            self._poses = (poses_key, select_poses(slds, self.robot, self.cloud.points, self.task, self.solver))
+            self._poses = (poses_key, select_poses(slds, self.robot, self.cloud.points, self.task, self.solver,
+                                                  progress=lambda f: report("poses", f)))
             seconds["poses"] = time.perf_counter() - t
         poses = self._poses[1]
 

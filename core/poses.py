@@ -19,6 +19,7 @@ test on the KD-tree. Only the survivors reach the per-SLD IK and coal checks.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from enum import IntEnum
 
@@ -117,12 +118,15 @@ class Poses:
 
 
 def select_poses(slds: object, robot: Robot, environment_points: np.ndarray | Environment,
-                 task: TaskParams = TaskParams(), solver: SolverParams = SolverParams()) -> Poses:
+                 task: TaskParams = TaskParams(), solver: SolverParams = SolverParams(),
+                 progress: Callable[[float], None] | None = None) -> Poses:
     """Pick a nozzle pose for every SLD.
 
     slds: anything with `centres` (m, 3) and `normals` (m, 3) (unit, out of the surface),
     world frame, metres. environment_points: (n, 3) cloud in the world frame, or a prebuilt
-    `Environment`. Returns `Poses`.
+    `Environment`. progress, if given, is called now and then with the fraction of SLDs
+    done; an exception it raises stops the search (that is how a caller cancels). Returns
+    `Poses`.
     """
     centres, normals = _check_slds(slds)
     env = environment_points if isinstance(environment_points, Environment) else \
@@ -159,7 +163,9 @@ def select_poses(slds: object, robot: Robot, environment_points: np.ndarray | En
     order, nbrs = _solve_order(centres, robot.T_world_base[:3, 3], solver.seed_radius)
     fixed = _fixed_seeds(robot, solver.n_fixed_seeds)
     unclamped = replace(solver.ik, clamp=False)
-    for i in order:
+    for n_done, i in enumerate(order):
+        if progress is not None and n_done % 64 == 0:
+            progress(n_done / m)
         if not has[i]:
             continue  # OUT_OF_REACH
         seeds: list[np.ndarray | None] = []

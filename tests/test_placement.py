@@ -1,0 +1,31 @@
+"""The suggested robot base: it should make most SLDs of a real scan reachable."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from core.placement import candidate_bases, suggest_base
+from core.poses import select_poses
+from core.robot import Robot
+from core.sld import generate_slds
+
+
+def test_candidates_are_upright_and_face_the_centroid():
+    centres = np.random.default_rng(0).uniform(-0.5, 0.5, (50, 3)) + [3.0, 18.0, 6.5]
+    normals = np.tile([1.0, 0.0, 0.0], (50, 1))
+    for T in candidate_bases(centres, normals):
+        assert np.allclose(T[:3, 2], [0.0, 0.0, 1.0])
+        to_centroid = centres.mean(axis=0)[:2] - T[:2, 3]
+        if np.linalg.norm(to_centroid) > 0.01:
+            assert T[:2, 0] @ to_centroid / np.linalg.norm(to_centroid) > 0.999
+
+
+def test_suggested_base_reaches_the_panel_and_leaves_the_robot_alone(panel):
+    slds = generate_slds(panel.points, panel.normals)
+    robot = Robot.default()
+    T, fraction = suggest_base(slds.centres, slds.normals, robot, panel.points)
+    assert np.array_equal(robot.T_world_base, np.eye(4))
+    robot.T_world_base = T
+    poses = select_poses(slds, robot, panel.points)
+    assert fraction >= 0.9
+    assert poses.ok.mean() >= 0.95
