@@ -1,0 +1,40 @@
+"""Regenerate the bundled demo clouds assets/scenes/<scene>.ply (the one documented command).
+
+    python scripts/make_demo_clouds.py [--out-dir assets/scenes] [scene ...]
+
+Each scene of core.scenes is scanned from its viewpoints with the default simulated scanner
+(core.scan.ScanParams(), seed 0), fused on the scene's map voxel and cropped to its work
+envelope (core.scan.demo_cloud), then written as binary PLY with float32 positions, normals
+and the ground-truth part and maintain columns (core.scan.write_ply).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from core.scan import demo_cloud, write_ply
+from core.scenes import SCENE_NAMES
+
+OUT_DIR = Path(__file__).resolve().parent.parent / "assets" / "scenes"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("scenes", nargs="*", metavar="SCENE",
+                        help=f"scenes to regenerate (default all: {' '.join(SCENE_NAMES)})")
+    parser.add_argument("--out-dir", type=Path, default=OUT_DIR)
+    args = parser.parse_args(argv)
+    unknown = sorted(set(args.scenes) - set(SCENE_NAMES))
+    if unknown:
+        parser.error(f"unknown scene(s) {', '.join(unknown)}; known: {', '.join(SCENE_NAMES)}")
+    for name in args.scenes or SCENE_NAMES:
+        scene, cloud = demo_cloud(name)
+        path = write_ply(cloud, args.out_dir / f"{name}.ply", scene)
+        print(f"{path}: {len(cloud)} points, {path.stat().st_size / 1e6:.1f} MB")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
