@@ -366,6 +366,7 @@ def _scene(name, parts, T, zone, viewpoints_deg, voxel, description, params) -> 
 # Profile planes (u, v) and their extrusion axis w = u x v.
 _YZ = (np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0]))  # w = +x
 _XZ = (np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0]))  # w = -y
+_XY = (np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))  # w = +z
 
 
 def _i_profile(s: ISection, yc: float, z_top: float):
@@ -386,16 +387,16 @@ def _i_profile(s: ISection, yc: float, z_top: float):
 
 
 def _box(lo, hi, label: str, maintained: dict[str, bool]):
-    """Axis-aligned box from lo (3,) to hi (3,): a prism of its (y, z) rectangle along x.
+    """Axis-aligned box from lo (3,) to hi (3,), extruded along z (its (x, y) rectangle).
 
     maintained: which faces ("-x", "+x", "-y", "+y", "-z", "+z") are maintained.
     """
     (x0, y0, z0), (x1, y1, z1) = lo, hi
-    prof = np.array([(y0, z0), (y1, z0), (y1, z1), (y0, z1)])
-    sides = ["-z", "+y", "+z", "-y"]
+    prof = np.array([(x0, y0), (x1, y0), (x1, y1), (x0, y1)])
+    sides = ["-y", "+x", "+y", "-x"]
     m = np.array([maintained.get(s, False) for s in sides])
-    return _prism(prof, [label] * 4, m, _YZ, x0, x1, cap_label=label,
-                  cap_maintain=(maintained.get("-x", False), maintained.get("+x", False)))
+    return _prism(prof, [label] * 4, m, _XY, z0, z1, cap_label=label,
+                  cap_maintain=(maintained.get("-z", False), maintained.get("+z", False)))
 
 
 def _prism(profile, edge_labels, edge_maintain, plane, w0: float, w1: float,
@@ -403,30 +404,51 @@ def _prism(profile, edge_labels, edge_maintain, plane, w0: float, w1: float,
     """Extrude a counter-clockwise profile (k, 2) in plane (u, v) from w0 to w1 along w = u x v.
 
     Edge i runs from profile[i] to profile[i + 1]; its side face gets edge_labels[i] and
-    edge_maintain[i]; the end caps get cap_label and cap_maintain (at w0, at w1).
-    Returns vertices (2k, 3), triangles (t, 3), labels (t,), maintain (t,).
+    edge_maintain[i]; the end caps get cap_label and cap_maintain (at w0, at w1). Side faces
+    are cut into near-square triangles no longer than `_MAX_STEP`: open3d's float32
+    closest-point queries go wrong by millimetres on slivers such as a flange edge 10 mm x 3 m.
+    Returns vertices (v, 3), triangles (t, 3), labels (t,), maintain (t,).
     """
     prof = np.asarray(profile, dtype=np.float64)
-    k = len(prof)
     if _signed_area(prof) <= 0:
         raise SceneError("profile must be counter-clockwise")
     if w1 <= w0:
         raise SceneError(f"extrusion must have positive length, got {w0} .. {w1}")
+    prof, edge = _densify(prof)
+    edge_labels = np.asarray(edge_labels)[edge]
+    edge_maintain = np.asarray(edge_maintain, dtype=bool)[edge]
+    k = len(prof)
     u, v = plane
     w = np.cross(u, v)
     flat = prof[:, :1] * u + prof[:, 1:] * v
-    verts = np.vstack([flat + w0 * w, flat + w1 * w])
-    i = np.arange(k)
+    steps = np.linspace(w0, w1, int(math.ceil((w1 - w0) / _MAX_STEP)) + 1)
+    n = len(steps) - 1
+    verts = (flat[None] + steps[:, None, None] * w).reshape(-1, 3)  # ring r: rows r*k .. r*k + k - 1
+    i = np.tile(np.arange(k), n)
     j = (i + 1) % k
-    # Side quad b_i, b_j, t_j, t_i: normal (edge) x w, outward for a counter-clockwise profile.
-    sides = np.vstack([np.c_[i, j, j + k], np.c_[i, j + k, i + k]])
+    r = np.repeat(np.arange(n), k) * k
+    # Side quad (r, i), (r, j), (r+1, j), (r+1, i): normal (edge) x w, outward for a CCW profile.
+    sides = np.vstack([np.c_[r + i, r + j, r + k + j], np.c_[r + i, r + k + j, r + k + i]])
     cap = _triangulate(prof)
-    tris = np.vstack([sides, cap[:, ::-1], cap + k])
-    labels = np.concatenate([np.tile(np.asarray(edge_labels, dtype="<U8"), 2),
-                             np.full(2 * len(cap), cap_label, dtype="<U8")])
-    em = np.asarray(edge_maintain, dtype=bool)
+    tris = np.vstack([sides, cap[:, ::-1], cap + n * k])
+    lab = np.tile(np.asarray(edge_labels, dtype="<U8"), n)
+    em = np.tile(np.asarray(edge_maintain, dtype=bool), n)
+    labels = np.concatenate([lab, lab, np.full(2 * len(cap), cap_label, dtype="<U8")])
     maintain = np.concatenate([em, em, np.full(len(cap), cap_maintain[0]), np.full(len(cap), cap_maintain[1])])
     return verts, tris.astype(np.int64), labels, maintain
+
+
+_MAX_STEP = 0.05  # m, longest side-face triangle edge along an extrusion
+
+
+def _densify(prof: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Profile (k, 2) with points inserted so no edge exceeds `_MAX_STEP`; (m, 2) and the
+    original edge (m,) each new edge lies on."""
+    nxt = np.roll(prof, -1, axis=0)
+    pieces = np.maximum(1, np.ceil(np.linalg.norm(nxt - prof, axis=1) / _MAX_STEP).astype(int))
+    edge = np.repeat(np.arange(len(prof)), pieces)
+    t = np.concatenate([np.arange(n) / n for n in pieces])
+    return prof[edge] + t[:, None] * (nxt[edge] - prof[edge]), edge
 
 
 def _signed_area(poly: np.ndarray) -> float:
