@@ -83,7 +83,8 @@ class Robot:
 
     Public attributes: `model` (pinocchio.Model, base frame), `tool_frame_id` (the nozzle
     TCP frame: origin at the nozzle exit, stream along +z), `T_world_base` (4, 4),
-    `geom_model` (pinocchio.GeometryModel, coal shapes), `lower`/`upper` (6,) rad joint
+    `geom_model` (pinocchio.GeometryModel, coal shapes), `nozzle_mount` (frame the nozzle of
+    assets/robots is mounted on, or None), `lower`/`upper` (6,) rad joint
     limits, `home` (6,) rad, `excluded_pairs` (geometry name pairs never self-checked).
     """
 
@@ -120,6 +121,7 @@ class Robot:
             raise RobotError(f"{path}: no tool frame {tool_frame!r}; frames: {[f.name for f in model.frames]}")
 
         self.urdf_path = path
+        self.nozzle_mount = mount_nozzle_on
         self.model = model
         self.data = model.createData()
         self.geom_model = geom

@@ -1,0 +1,49 @@
+"""The ``sldseg serve`` subcommand: the browser app."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from app.cli import ASSETS
+
+SCENES = ASSETS / "scenes"
+SCANS = ASSETS / "scans"
+
+
+def default_cloud() -> Path:
+    """The bundled demo: the corrugated bridge scene if present, else the scanned panel."""
+    demo = SCENES / "corrugated.ply"
+    return demo if demo.is_file() else SCANS / "scanned_panel_with_hole.ply"
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    p = subparsers.add_parser("serve", help="start the browser app",
+                              description="Serve the inspection and planning app with viser.")
+    p.add_argument("cloud", nargs="?", type=Path, default=None,
+                   help="cloud to open first (default: the bundled corrugated bridge scene)")
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
+    p.add_argument("--port", type=int, default=8080, help="port (default 8080)")
+    p.add_argument("--data-dir", type=Path, action="append", default=None, metavar="DIR",
+                   help="folder whose clouds the app lists; may be repeated (default: the bundled scenes and scans)")
+    p.add_argument("--out-dir", type=Path, default=Path("sldseg-output"), metavar="DIR",
+                   help="the server's own folder: exported plans in DIR/plans, uploads in DIR/uploads")
+    p.add_argument("--max-upload-mb", type=float, default=200.0, help="largest upload accepted (default 200 MB)")
+    p.set_defaults(run=run)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from app.server import ServerConfig, serve
+
+    data_dirs = tuple(args.data_dir) if args.data_dir else tuple(d for d in (SCENES, SCANS) if d.is_dir())
+    for d in data_dirs:
+        if not d.is_dir():
+            raise ValueError(f"--data-dir {d}: no such folder")
+    cloud = args.cloud if args.cloud is not None else default_cloud()
+    if not cloud.is_file():
+        raise ValueError(f"{cloud}: no such cloud file")
+    config = ServerConfig(data_dirs=data_dirs, out_dir=args.out_dir / "plans", upload_dir=args.out_dir / "uploads",
+                          max_upload_bytes=int(args.max_upload_mb * 2**20))
+    serve(cloud.resolve(), args.host, args.port, config)
+    return 0

@@ -1,0 +1,48 @@
+"""Storing uploaded clouds safely: size-limited, in the server's own folder, never named by the user.
+
+The uploaded file's name is used only for its extension (which must be one ``load_cloud``
+reads) and, cleaned, as a readable part of the stored name; it is never used as a path.
+"""
+
+from __future__ import annotations
+
+import re
+import uuid
+from pathlib import Path
+
+from core.atomic import atomic_path
+from core.cloud import FORMATS
+
+
+class UploadError(ValueError):
+    """An upload that is refused: too large, empty, or of a format sldseg does not read."""
+
+
+def store_upload(name: str, content: bytes, folder: Path, max_bytes: int) -> Path:
+    """Write an uploaded file into ``folder`` under a fresh safe name; returns its path."""
+    if len(content) == 0:
+        raise UploadError(f"{name!r} is empty")
+    if len(content) > max_bytes:
+        raise UploadError(f"{name!r} is {len(content) / 1e6:.1f} MB; the limit is {max_bytes / 1e6:.0f} MB")
+    suffix = cloud_suffix(name)
+    if suffix is None:
+        raise UploadError(f"{name!r}: unknown cloud format; sldseg reads {', '.join(sorted(FORMATS))}")
+    stem = re.sub(r"[^A-Za-z0-9_-]+", "_", Path(name.replace("\\", "/")).name[: -len(suffix)])[:40].strip("_")
+    target = folder / f"upload-{uuid.uuid4().hex[:8]}-{stem or 'cloud'}{suffix}"
+    folder.mkdir(parents=True, exist_ok=True)
+    with atomic_path(target) as tmp:
+        tmp.write_bytes(content)
+    return target
+
+
+def cloud_suffix(name: str) -> str | None:
+    """The recognised cloud extension of a file name (lower case, with the dot), or None."""
+    lower = name.lower()
+    return next((ext for ext in sorted(FORMATS, key=len, reverse=True) if lower.endswith(ext)), None)
+
+
+def list_clouds(folder: Path) -> list[Path]:
+    """Cloud files directly in ``folder`` (sorted by name), or none if it does not exist."""
+    if not folder.is_dir():
+        return []
+    return sorted(p for p in folder.iterdir() if p.is_file() and cloud_suffix(p.name) is not None)

@@ -1,0 +1,165 @@
+"""What the app draws, computed from results as plain arrays and text (no viser here)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from core.graphs import PairCriteria, edge_masks
+from core.params import GRAPH_NAMES, Params
+from core.plan import Metrics, Plan
+from core.segment import ISOLATED, NO_POSE
+
+ISOLATED_RGB = np.array([150, 150, 150], dtype=np.uint8)
+NO_POSE_RGB = np.array([70, 70, 70], dtype=np.uint8)
+BLAST_RGB = (230, 60, 30)
+LINK_RGB = (60, 120, 230)
+EDGE_RGB = (20, 20, 20)
+
+
+def segment_palette(n: int) -> np.ndarray:
+    """(n, 3) uint8 distinct, saturated colours (golden-angle hues)."""
+    h = (np.arange(n) * 0.618033988749895) % 1.0
+    s = np.where(np.arange(n) % 2 == 0, 0.75, 0.55)
+    v = np.where(np.arange(n) % 3 == 0, 0.95, 0.8)
+    return (_hsv_to_rgb(h, s, v) * 255).astype(np.uint8)
+
+
+def label_colors(labels: np.ndarray) -> np.ndarray:
+    """(m, 3) uint8 colour per SLD: its segment's colour, grey if isolated, dark if no pose."""
+    labels = np.asarray(labels)
+    out = np.empty((len(labels), 3), dtype=np.uint8)
+    palette = segment_palette(int(labels.max(initial=-1)) + 1)
+    seg = labels >= 0
+    out[seg] = palette[labels[seg]]
+    out[labels == ISOLATED] = ISOLATED_RGB
+    out[labels == NO_POSE] = NO_POSE_RGB
+    return out
+
+
+def height_colors(points: np.ndarray) -> np.ndarray:
+    """(n, 3) uint8 colours by height (z), blue low to yellow high."""
+    z = points[:, 2]
+    t = (z - z.min()) / max(float(np.ptp(z)), 1e-9)
+    return (_hsv_to_rgb(0.66 - 0.5 * t, np.full_like(t, 0.6), np.full_like(t, 0.9)) * 255).astype(np.uint8)
+
+
+def point_colors_by_segment(point_labels: np.ndarray, sld_labels: np.ndarray) -> np.ndarray:
+    """(n, 3) uint8: each point in the colour of the SLD it is registered to (light grey if none)."""
+    colors = np.full((len(point_labels), 3), 200, dtype=np.uint8)
+    reg = point_labels >= 0
+    colors[reg] = label_colors(sld_labels)[point_labels[reg]]
+    return colors
+
+
+def disc_rotations(normals: np.ndarray) -> np.ndarray:
+    """(m, 4) wxyz quaternions turning +z onto each unit normal."""
+    n = np.asarray(normals, dtype=np.float64)
+    w = 1.0 + n[:, 2]
+    xyz = np.stack([-n[:, 1], n[:, 0], np.zeros(len(n))], axis=1)  # z × n
+    q = np.concatenate([w[:, None], xyz], axis=1)
+    flipped = w < 1e-9  # n = -z: half a turn about x
+    q[flipped] = [0.0, 1.0, 0.0, 0.0]
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def unit_disc(segments: int = 20) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (segments+1, 3) and faces (segments, 3) of a unit disc in the z = 0 plane."""
+    a = np.linspace(0.0, 2.0 * math.pi, segments, endpoint=False)
+    vertices = np.vstack([[0.0, 0.0, 0.0], np.c_[np.cos(a), np.sin(a), np.zeros(segments)]])
+    k = np.arange(segments)
+    faces = np.c_[np.zeros(segments, dtype=int), 1 + k, 1 + (k + 1) % segments]
+    return vertices.astype(np.float32), faces.astype(np.uint32)
+
+
+def edge_segments(centres: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """(k, 2, 3) float32 line segments between SLD centres."""
+    return np.stack([centres[i], centres[j]], axis=1).astype(np.float32)
+
+
+def path_segments(plan: Plan, centres: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(a, 2, 3) blasting moves and (b, 2, 3) linking moves of a plan, float32."""
+    blast = [np.stack([centres[r.sld_ids[:-1]], centres[r.sld_ids[1:]]], axis=1) for r in plan.runs if len(r.sld_ids) > 1]
+    link = [np.stack([centres[a.sld_ids[-1]], centres[b.sld_ids[0]]]) for a, b in zip(plan.runs, plan.runs[1:])]
+    empty = np.zeros((0, 2, 3), dtype=np.float32)
+    return (np.concatenate(blast).astype(np.float32) if blast else empty,
+            np.array(link, dtype=np.float32).reshape(-1, 2, 3) if link else empty)
+
+
+def graph_order(labels: np.ndarray) -> np.ndarray:
+    """(m,) SLD order for graph images: segment by segment, then isolated, then pose-less."""
+    key = np.where(labels >= 0, labels, np.where(labels == ISOLATED, 10**9, 10**9 + 1))
+    return np.argsort(key, kind="stable")
+
+
+def graph_images(criteria: PairCriteria, params: Params, labels: np.ndarray, size: int = 360) -> dict[str, np.ndarray]:
+    """(s, s, 3) uint8 images of the four binary graphs and B, SLDs ordered by segment.
+
+    Black pixels are edges (the paper's figures 8 and 9). Larger sets are pooled: a pixel is
+    black when any pair it covers is connected.
+    """
+    n = criteria.n
+    order = graph_order(labels)
+    rank = np.empty(n, dtype=np.int64)
+    rank[order] = np.arange(n)
+    masks = edge_masks(criteria, params)
+    masks["B"] = np.logical_and.reduce([masks[c] for c in params.combine])
+    s = max(1, min(size, n))
+    images = {}
+    for name in (*GRAPH_NAMES, "B"):
+        keep = masks[name]
+        a = rank[criteria.i[keep]] * s // max(n, 1)
+        b = rank[criteria.j[keep]] * s // max(n, 1)
+        img = np.full((s, s), 255, dtype=np.uint8)
+        img[a, b] = 0
+        img[b, a] = 0
+        images[name] = np.repeat(img[:, :, None], 3, axis=2)
+    return images
+
+
+def joint_histograms(q: np.ndarray, bins: int = 36) -> tuple[np.ndarray, np.ndarray]:
+    """Counts (6, bins) of joint angles (m, 6) rad over [-180°, 180°), and bin edges (bins+1,) in degrees."""
+    edges = np.linspace(-180.0, 180.0, bins + 1)
+    deg = np.degrees(np.asarray(q, dtype=np.float64))
+    deg = (deg + 180.0) % 360.0 - 180.0
+    return np.stack([np.histogram(deg[:, k], edges)[0] for k in range(6)]), edges
+
+
+def metrics_markdown(before: Metrics, after: Metrics, n_segments: int, n_isolated: int, n_slds: int,
+                     n_posed: int) -> str:
+    """The metrics panel: the paper's Tables 2 and 3 before and after, and what is saved."""
+    def pct(b: float, a: float) -> str:
+        return f"{100.0 * (b - a) / b:.0f}%" if b > 0.05 else "–"
+
+    lines = [
+        f"**{n_segments}** segments, **{n_isolated}** isolated SLDs, {n_posed} of {n_slds} SLDs with a pose",
+        "",
+        "| blast spot | before | after | saved |",
+        "|---|---:|---:|---:|",
+        f"| travel (m) | {before.blast_travel_m:.1f} | {after.blast_travel_m:.1f} | {pct(before.blast_travel_m, after.blast_travel_m)} |",
+        f"| time (min) | {before.blast_time_s / 60:.1f} | {after.blast_time_s / 60:.1f} | {(before.blast_time_s - after.blast_time_s) / 60:.1f} |",
+        f"| abrasive (kg) | {before.abrasive_kg:.1f} | {after.abrasive_kg:.1f} | {before.abrasive_kg - after.abrasive_kg:.1f} |",
+        f"| stream halts | {before.stream_halts} | {after.stream_halts} | |",
+        "",
+        "| joints (rad) | " + " | ".join(str(k) for k in range(1, 7)) + " | all |",
+        "|---|" + "---:|" * 7,
+        "| before | " + " | ".join(f"{v:.1f}" for v in before.joint_travel_rad) + f" | {before.joint_travel_total_rad:.1f} |",
+        "| after | " + " | ".join(f"{v:.1f}" for v in after.joint_travel_rad) + f" | {after.joint_travel_total_rad:.1f} |",
+        "| of which linking | " + " | ".join(f"{v:.1f}" for v in after.joint_linking_rad) + f" | {after.joint_linking_rad.sum():.1f} |",
+        "| saved | " + " | ".join(pct(b, a) for b, a in zip(before.joint_travel_rad, after.joint_travel_rad))
+        + f" | {pct(before.joint_travel_total_rad, after.joint_travel_total_rad)} |",
+    ]
+    return "\n".join(lines)
+
+
+def _hsv_to_rgb(h: np.ndarray, s: np.ndarray, v: np.ndarray) -> np.ndarray:
+    i = np.floor(h * 6.0).astype(int) % 6
+    f = h * 6.0 - np.floor(h * 6.0)
+    p, q, t = v * (1 - s), v * (1 - f * s), v * (1 - (1 - f) * s)
+    table = [(v, t, p), (q, v, p), (p, v, t), (p, q, v), (t, p, v), (v, p, q)]
+    out = np.empty((len(h), 3))
+    for k, (r, g, b) in enumerate(table):
+        sel = i == k
+        out[sel] = np.c_[r[sel], g[sel], b[sel]]
+    return out
