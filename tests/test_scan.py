@@ -192,3 +192,22 @@ def test_bundled_demo_clouds_match_the_code_and_the_paper():
         slds = generate_slds(bundled.points, bundled.normals)
         assert 0.5 <= len(slds) / slds_paper <= 2.5, (name, len(slds))
         assert np.all(scene.envelope.contains(bundled.points))
+
+
+def test_scan_cli_writes_a_loadable_cloud(tmp_path, capsys):
+    import argparse
+
+    from app.cli_scan import add_parser, run
+
+    parser = argparse.ArgumentParser()
+    add_parser(parser.add_subparsers(dest="command"))
+    out = tmp_path / "c.ply"
+    args = parser.parse_args(["scan", "--scene", "channel", "--noise", "0.001", "--voxel", "0.03", "--out", str(out)])
+    assert run(args) == 0
+    assert "map points" in capsys.readouterr().out
+    cloud = load_cloud(out)
+    assert cloud.normals is not None and np.all(make_scene("channel").envelope.contains(cloud.points))
+    with pytest.raises(ScanError):
+        run(parser.parse_args(["scan", "--scene", "channel", "--out", str(tmp_path / "c.txt")]))
+    with pytest.raises(SystemExit):
+        parser.parse_args(["scan", "--scene", "bascule", "--out", str(out)])
