@@ -237,14 +237,18 @@ class App:
         if force_cloud or self._shown_cloud_id != id(cloud) or self.color_by.value == "segment":
             colors = (visuals.point_colors_by_segment(r.slds.point_labels, r.labels)
                       if self.color_by.value == "segment" else visuals.height_colors(cloud.points))
-            scene.add_point_cloud("/cloud", cloud.points.astype(np.float32), colors, point_size=0.006,
+            scene.add_point_cloud("/cloud", cloud.points.astype(np.float32), colors, point_size=0.003,
                                   precision="float32", visible=self.show_cloud.value)
+            if self._shown_cloud_id != id(cloud):
+                for client in self.server.get_clients().values():
+                    self._frame_camera(client, cloud.points, published.T_world_base)
             self._shown_cloud_id = id(cloud)
         if len(r.slds):
             vertices, faces = visuals.unit_disc()
             discs = scene.add_batched_meshes_simple(
                 "/slds", vertices, faces, batched_wxyzs=visuals.disc_rotations(r.slds.normals),
-                batched_positions=r.slds.centres.astype(np.float32),
+                # Lifted 3 mm along the normal, so the discs are not buried in their own points.
+                batched_positions=(r.slds.centres + 0.003 * r.slds.normals).astype(np.float32),
                 batched_scales=np.full(len(r.slds), r.slds.radius, dtype=np.float32),
                 batched_colors=visuals.label_colors(r.labels), side="double", visible=self.show_discs.value)
             discs.on_click(self._on_disc_click)
@@ -367,13 +371,19 @@ class App:
                                       auto_close_seconds=6.0)
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
-        shown = self._shown
-        if shown is None:
-            return
-        pts = shown.cloud.points
-        centre = pts.mean(axis=0)
-        extent = float(np.linalg.norm(np.ptp(pts, axis=0)))
-        client.camera.position = centre + np.array([1.2, -1.6, 1.0]) * max(extent, 1.0)
+        if self._shown is not None:
+            self._frame_camera(client, self._shown.cloud.points, self._shown.T_world_base)
+
+    @staticmethod
+    def _frame_camera(client: viser.ClientHandle, points: np.ndarray, T_world_base: np.ndarray) -> None:
+        """Look at the cloud from behind the robot and off to one side, as the robot sees it."""
+        centre = points.mean(axis=0)
+        extent = max(float(np.linalg.norm(np.ptp(points, axis=0))), 0.5)
+        towards_robot = T_world_base[:3, 3] - centre
+        towards_robot /= max(np.linalg.norm(towards_robot), 1e-9)
+        side = np.cross(towards_robot, [0.0, 0.0, 1.0])
+        side = side / np.linalg.norm(side) if np.linalg.norm(side) > 1e-6 else np.array([1.0, 0.0, 0.0])
+        client.camera.position = centre + extent * (1.1 * towards_robot + 0.6 * side + [0.0, 0.0, 0.2])
         client.camera.look_at = centre
 
 

@@ -11,8 +11,8 @@ from core.params import GRAPH_NAMES, Params
 from core.plan import Metrics, Plan
 from core.segment import ISOLATED, NO_POSE
 
-ISOLATED_RGB = np.array([150, 150, 150], dtype=np.uint8)
-NO_POSE_RGB = np.array([70, 70, 70], dtype=np.uint8)
+ISOLATED_RGB = np.array([215, 215, 215], dtype=np.uint8)
+NO_POSE_RGB = np.array([95, 95, 105], dtype=np.uint8)
 BLAST_RGB = (230, 60, 30)
 LINK_RGB = (60, 120, 230)
 EDGE_RGB = (20, 20, 20)

@@ -1,0 +1,122 @@
+"""End to end: the real server in headless Chromium (Debian's), driven by Playwright.
+
+Starts ``sldseg serve`` on a free port, waits for the scene, checks the 3D canvas is drawn,
+moves the τd slider and sees the segment count change, exports the plan and validates it,
+and saves a screenshot (tests' output folder and test-output/app.png).
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import re
+import shutil
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from core.export import load_plan
+
+ROOT = Path(__file__).resolve().parent.parent
+CHROMIUM = os.environ.get("SLDSEG_CHROMIUM", "/usr/bin/chromium")
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--use-gl=swiftshader", "--enable-unsafe-swiftshader"]
+SEGMENTS = re.compile(r"(\d+) segments")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    if not Path(CHROMIUM).is_file():
+        pytest.fail(f"headless Chromium not found at {CHROMIUM}; scripts/test.sh installs Debian's chromium")
+    out = tmp_path_factory.mktemp("serve")
+    port = free_port()
+    log = open(out / "server.log", "w")
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--out-dir", str(out)],
+                            cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+    url = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        try:
+            urllib.request.urlopen(url, timeout=1)
+            break
+        except OSError:
+            if proc.poll() is not None:
+                pytest.fail(f"server exited: {(out / 'server.log').read_text()}")
+            time.sleep(0.5)
+    yield url, out
+    proc.terminate()
+    proc.wait(10)
+    log.close()
+
+
+@pytest.fixture(scope="module")
+def page(server):
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        context = browser.new_context(viewport={"width": 1400, "height": 900}, accept_downloads=True)
+        pg = context.new_page()
+        pg.goto(server[0])
+        yield pg
+        browser.close()
+
+
+def segment_count(page) -> int:
+    text = page.locator("text=/\\d+ segments/").first.inner_text(timeout=5000)
+    return int(SEGMENTS.search(text).group(1))
+
+
+def test_the_app_computes_tunes_and_exports(server, page, tmp_path):
+    from PIL import Image
+
+    url, out = server
+    page.wait_for_selector("text=/\\d+ segments/", timeout=120_000)
+    before = segment_count(page)
+    assert before > 0
+
+    # The 3D view is drawn: the canvas holds many colours, not one background.
+    time.sleep(2.0)
+    shot = np.asarray(Image.open(io.BytesIO(page.locator("canvas").first.screenshot())).convert("RGB"))
+    background = np.median(shot.reshape(-1, 3), axis=0)
+    drawn = np.abs(shot.astype(int) - background).sum(axis=2) > 40
+    assert drawn.mean() > 0.02, f"only {drawn.mean():.1%} of the canvas differs from the background"
+
+    # Move τd to its minimum: the graph thins out and the segment count changes.
+    slider_id = page.locator("label", has_text="τd centres (m)").get_attribute("for")
+    thumb = page.locator(f'[id="{slider_id}"] [role=slider]')
+    thumb.focus()
+    thumb.press("Home")
+    deadline = time.monotonic() + 30
+    while segment_count(page) == before and time.monotonic() < deadline:
+        time.sleep(0.2)
+    after = segment_count(page)
+    assert after != before
+
+    # Export: a plan lands on the server and in the browser's downloads.
+    with page.expect_download(timeout=30_000) as download:
+        page.get_by_role("button", name="Export plan").click()
+    assert download.value.suggested_filename in ("plan.json", "waypoints.csv")
+    plans = sorted((out / "plans").glob("*/plan.json"))
+    assert plans, "no plan written on the server"
+    plan = load_plan(plans[-1])
+    assert plan["n_segments"] == after
+    assert abs(plan["params"]["tau_d"] - 0.02) < 1e-9
+    assert len([k for run in plan["runs"] for k in run["sld_ids"]]) == plan["n_with_pose"]
+
+    page.screenshot(path=str(tmp_path / "app.png"))
+    keep = ROOT / "test-output"
+    keep.mkdir(exist_ok=True)
+    shutil.copy(tmp_path / "app.png", keep / "app.png")
