@@ -193,6 +193,7 @@ def scan(scene: Scene, robot: Robot | None = None, viewpoints: np.ndarray | None
         raise ScanError(f"scene {scene.name!r}: no viewpoints to scan from")
     rng = np.random.default_rng(seed)
     caster = _caster(scene)
+    normals = scene.normals  # (t, 3), computed once
     theta = bearings(params)
     T_fs = np.asarray(params.T_flange_sensor)
     cos_max = math.cos(params.max_incidence)
@@ -205,8 +206,8 @@ def scan(scene: Scene, robot: Robot | None = None, viewpoints: np.ndarray | None
         kept = rng.random((s, k)) >= params.dropout
         origin = np.broadcast_to(T[:, None, :3, 3], (s, k, 3)).reshape(-1, 3)
         direction = ray_directions(T[:, None], theta).reshape(-1, 3)
-        r_true, tri = _cast(caster, scene, origin, direction)
-        nrm = scene.normals[np.maximum(tri, 0)]
+        r_true, tri = _cast(caster, scene, normals, origin, direction)
+        nrm = normals[np.maximum(tri, 0)]
         cos_inc = np.einsum("ij,ij->i", nrm, direction)
         r = r_true + noise.ravel()
         ok = (tri >= 0) & kept.ravel() & (np.abs(cos_inc) >= cos_max) \
@@ -232,7 +233,8 @@ def _caster(scene: Scene):
     return rs
 
 
-def _cast(caster, scene: Scene, origin: np.ndarray, direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _cast(caster, scene: Scene, normals: np.ndarray, origin: np.ndarray, direction: np.ndarray
+          ) -> tuple[np.ndarray, np.ndarray]:
     """Ranges (n,) float64 along unit rays (n, 3) to the first triangle hit (n,) int64, -1 for none.
 
     open3d works in float32; the range is recomputed in float64 against the hit triangle's plane.
@@ -246,7 +248,7 @@ def _cast(caster, scene: Scene, origin: np.ndarray, direction: np.ndarray) -> tu
     tri[tri >= len(scene.triangles)] = -1  # open3d's invalid id
     t = np.full(len(tri), np.inf)
     hit = tri >= 0
-    n = scene.normals[tri[hit]]
+    n = normals[tri[hit]]
     v0 = scene.vertices[scene.triangles[tri[hit], 0]]
     denom = np.einsum("ij,ij->i", n, direction[hit])
     with np.errstate(divide="ignore", invalid="ignore"):
