@@ -15,4 +15,4 @@ COPY assets ./assets
 RUN pip install --no-cache-dir -e .
 
 EXPOSE 8080
-CMD ["sldseg", "slds"]
+CMD ["sldseg", "serve", "--host", "0.0.0.0", "--port", "8080"]

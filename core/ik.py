@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import pinocchio as pin
 
@@ -84,27 +85,57 @@ def solve_aim(robot: Robot, p_target: np.ndarray, d_target: np.ndarray, seed: np
     lo, up = robot.lower, robot.upper
     if params.clamp:
         q = np.clip(q, lo, up)
-    eye = np.eye(6)
+    p_target = np.asarray(p_target, dtype=np.float64)
+    d_target = np.asarray(d_target, dtype=np.float64)
     for it in range(params.max_iterations + 1):
-        pin.forwardKinematics(model, data, q)
+        # computeFrameJacobian runs the forward kinematics too; the frame placement follows.
+        J = pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL_WORLD_ALIGNED)
         M = pin.updateFramePlacement(model, data, fid)
-        ep = M.translation - p_target
-        z = M.rotation[:, 2]
-        ed = z - d_target
-        if ep @ ep < tol_p2 and ed @ ed < tol_d2:
+        if _dls_update(q, J, M.translation, M.rotation, p_target, d_target, w, lam2, tol_p2, tol_d2,
+                       params.max_step, lo, up, params.clamp, it < params.max_iterations):
             return q, True, it
         if it == params.max_iterations:
             break
-        J = _stack(pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL_WORLD_ALIGNED), z, w)
-        r = np.concatenate([ep, w * ed])
-        dq = -J.T @ np.linalg.solve(J @ J.T + lam2 * eye, r)
-        step = np.abs(dq).max()
-        if step > params.max_step:
-            dq *= params.max_step / step
-        q += dq
-        if params.clamp:
-            np.clip(q, lo, up, out=q)
     return q, False, params.max_iterations
+
+
+@numba.njit(cache=True)
+def _dls_update(q, J, p, R, p_target, d_target, w, lam2, tol_p2, tol_d2, max_step, lo, up, clamp, take_step):
+    """One damped least-squares step on q (6,) in place (if ``take_step``, projected into
+    [lo, up] if ``clamp``); True, and no step, if already converged.
+
+    J (6, 6) is the tool frame's Jacobian (LOCAL_WORLD_ALIGNED), p (3,) and R (3, 3) its
+    placement. Mirrors ``aim_residual`` / ``aim_jacobian`` / ``_stack`` without numpy's
+    per-call overhead, which dominated the solve.
+    """
+    r = np.empty(6)
+    e_p = 0.0
+    e_d = 0.0
+    for a in range(3):
+        r[a] = p[a] - p_target[a]
+        d = R[a, 2] - d_target[a]
+        r[3 + a] = w * d
+        e_p += r[a] * r[a]
+        e_d += d * d
+    if e_p < tol_p2 and e_d < tol_d2:
+        return True
+    if not take_step:
+        return False
+    zx, zy, zz = R[0, 2], R[1, 2], R[2, 2]
+    A = np.empty((6, 6))
+    for k in range(6):
+        A[0, k], A[1, k], A[2, k] = J[0, k], J[1, k], J[2, k]
+        wx, wy, wz = J[3, k], J[4, k], J[5, k]
+        # dz/dt = omega x z = -[z]x omega
+        A[3, k] = -w * (-zz * wy + zy * wz)
+        A[4, k] = -w * (zz * wx - zx * wz)
+        A[5, k] = -w * (-zy * wx + zx * wy)
+    dq = -(A.T @ np.linalg.solve(A @ A.T + lam2 * np.eye(6), r))
+    biggest = np.abs(dq).max()
+    scale = max_step / biggest if biggest > max_step else 1.0
+    for k in range(6):
+        q[k] = min(max(q[k] + scale * dq[k], lo[k]), up[k]) if clamp else q[k] + scale * dq[k]
+    return False
 
 
 def aim_seed_joint1(robot: Robot, q: np.ndarray, p_target: np.ndarray) -> np.ndarray:

@@ -5,12 +5,14 @@
 Each scene of core.scenes is scanned from its viewpoints with the default simulated scanner
 (core.scan.ScanParams(), seed 0), fused on the scene's map voxel and cropped to its work
 envelope (core.scan.demo_cloud), then written as binary PLY with float32 positions, normals
-and the ground-truth part and maintain columns (core.scan.write_ply).
+and the ground-truth part and maintain columns (core.scan.write_ply), with the scene's
+robot base pose beside each in <scene>.base.json.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -32,7 +34,10 @@ def main(argv: list[str] | None = None) -> int:
     for name in args.scenes or SCENE_NAMES:
         scene, cloud = demo_cloud(name)
         path = write_ply(cloud, args.out_dir / f"{name}.ply", scene)
-        print(f"{path}: {len(cloud)} points, {path.stat().st_size / 1e6:.1f} MB")
+        # The robot's base as the scene places it, for the app (app.session.base_pose_for).
+        base = path.with_suffix(".base.json")
+        base.write_text(json.dumps({"T_world_base": scene.T_world_base.tolist()}, indent=1) + "\n")
+        print(f"{path}: {len(cloud)} points, {path.stat().st_size / 1e6:.1f} MB; robot base in {base.name}")
     return 0
 
 

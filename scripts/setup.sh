@@ -11,6 +11,8 @@ want_test=0
 apt_packages=()
 have_lib() { /sbin/ldconfig -p 2>/dev/null | grep -q "$1" || ldconfig -p 2>/dev/null | grep -q "$1"; }
 have_lib 'libusb-1.0.so.0' || apt_packages+=(libusb-1.0-0)   # open3d needs it at import time
+# The browser tests drive Debian's headless Chromium (never a downloaded browser).
+[ "$want_test" -eq 1 ] && [ ! -x /usr/bin/chromium ] && apt_packages+=(chromium)
 if [ "${#apt_packages[@]}" -gt 0 ]; then
     if [ "$(id -u)" -eq 0 ] && command -v apt-get >/dev/null; then
         echo "setup: installing system packages: ${apt_packages[*]}"
@@ -35,7 +37,12 @@ stamp=".venv/.sldseg-installed${extras}"
 digest=$(sha256sum pyproject.toml | cut -d' ' -f1)
 if [ "$(cat "$stamp" 2>/dev/null)" != "$digest" ]; then
     echo "setup: installing Python packages into .venv (first run takes a minute)"
-    .venv/bin/python -m pip install -q --disable-pip-version-check --upgrade pip
-    .venv/bin/python -m pip install -q --disable-pip-version-check -e ".${extras}"
+    # pip's own chatter goes to a log, shown only when the install fails.
+    if ! { .venv/bin/python -m pip install --disable-pip-version-check --upgrade pip &&
+           .venv/bin/python -m pip install --disable-pip-version-check -e ".${extras}"; } > .venv/pip.log 2>&1; then
+        cat .venv/pip.log >&2
+        echo "setup: pip install failed (log above, also in .venv/pip.log)" >&2
+        exit 1
+    fi
     echo "$digest" > "$stamp"
 fi
