@@ -376,14 +376,14 @@ class App:
 
     @staticmethod
     def _frame_camera(client: viser.ClientHandle, points: np.ndarray, T_world_base: np.ndarray) -> None:
-        """Look at the cloud from behind the robot and off to one side, as the robot sees it."""
+        """Look at the cloud from the robot's side of it, from off to one side, so both show."""
         centre = points.mean(axis=0)
         extent = max(float(np.linalg.norm(np.ptp(points, axis=0))), 0.5)
         towards_robot = T_world_base[:3, 3] - centre
         towards_robot /= max(np.linalg.norm(towards_robot), 1e-9)
         side = np.cross(towards_robot, [0.0, 0.0, 1.0])
         side = side / np.linalg.norm(side) if np.linalg.norm(side) > 1e-6 else np.array([1.0, 0.0, 0.0])
-        client.camera.position = centre + extent * (1.1 * towards_robot + 0.6 * side + [0.0, 0.0, 0.2])
+        client.camera.position = centre + extent * (0.9 * towards_robot + 1.0 * side + [0.0, 0.0, -0.3])
         client.camera.look_at = centre
 
 
