@@ -105,6 +105,13 @@ def test_the_app_computes_tunes_and_exports(server, page, tmp_path):
     after = segment_count(page)
     assert after != before
 
+    # A second tab joins the same session and sees the same, changed result.
+    second = page.context.new_page()
+    second.goto(url)
+    second.wait_for_selector("text=/\\d+ segments/", timeout=60_000)
+    assert segment_count(second) == after
+    second.close()
+
     # Export: a plan lands on the server and in the browser's downloads.
     with page.expect_download(timeout=30_000) as download:
         page.get_by_role("button", name="Export plan").click()

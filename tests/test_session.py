@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -62,7 +63,12 @@ def test_a_tau_change_recomputes_graphs_only_and_a_radius_change_everything(sess
 def test_a_superseded_job_is_never_published(session):
     s, rec = session
     before = len(rec.published)
+    rec.stages.clear()
     first = s.submit(Request(params=Params(radius=0.03)))  # slow: new SLDs and poses
+    deadline = time.monotonic() + 30
+    while "poses" not in rec.stages and time.monotonic() < deadline:  # the first job is running
+        time.sleep(0.001)
+    assert "poses" in rec.stages
     last = s.submit(Request(params=Params(radius=0.06)))
     assert s.wait_idle(120)
     generations = [p.generation for p in rec.published[before:]]
