@@ -77,7 +77,7 @@ def render(name: str, out: Path) -> Path:
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
         ax.set_zlabel("z (m)")
-        ax.set_title(title, fontsize=10)
+        ax.set_title(title, fontsize=10, pad=28)
         if k == 1:
             ax.legend(loc="lower left", fontsize=8)
     fig.suptitle(f"{name}: {scene.description}", fontsize=10)
