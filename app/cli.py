@@ -42,7 +42,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def add_sld_arguments(parser: argparse.ArgumentParser) -> None:
-    """Options of SLD generation, shared by every command that makes SLDs."""
+    """The cloud and the options of SLD generation, shared by every command that makes SLDs."""
+    parser.add_argument("cloud", nargs="?", type=Path, default=DEMO_CLOUD,
+                        help="point cloud or mesh file (PLY, PCD, OBJ, STL, XYZ/XYZN/PTS/TXT, NPY/NPZ, LAS/LAZ); "
+                             "default: the bundled scanned panel")
     defaults = Params()
     parser.add_argument("--radius", type=float, default=defaults.radius, metavar="M",
                         help=f"SLD radius μ in metres (default {defaults.radius})")
@@ -83,9 +86,6 @@ def params_from_args(args: argparse.Namespace) -> Params:
 def _add_slds_parser(commands) -> None:
     p = commands.add_parser("slds", help="reduce a cloud to Scale-Like Discs and print a summary",
                             description="Reduce a point cloud to Scale-Like Discs (paper section 2.2).")
-    p.add_argument("cloud", nargs="?", type=Path, default=DEMO_CLOUD,
-                   help="point cloud or mesh file (PLY, PCD, OBJ, STL, XYZ/XYZN/PTS/TXT, NPY/NPZ, LAS/LAZ); "
-                        "default: the bundled scanned panel")
     add_sld_arguments(p)
     p.add_argument("--out", type=Path, action="append", default=[], metavar="FILE",
                    help="write the SLDs to FILE: .npz (all fields) or .ply (disc mesh); may be repeated")

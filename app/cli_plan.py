@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from app.cli import DEMO_CLOUD, add_graph_arguments, add_sld_arguments, params_from_args
+from app.cli import add_graph_arguments, add_sld_arguments, params_from_args
 from app.options import add_robot_arguments, add_task_arguments, robot_from_args, task_from_args
 
 
@@ -17,8 +17,6 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "plan", help="segment a cloud and write a blasting plan (plan.json, waypoints.csv)",
         description="Reduce a cloud to SLDs, select a pose for each, segment them (paper section 3) "
                     "and write the blasting plan with before/after metrics (section 4).")
-    p.add_argument("cloud", nargs="?", type=Path, default=DEMO_CLOUD,
-                   help="point cloud or mesh file; default: the bundled scanned panel")
     add_sld_arguments(p)
     add_graph_arguments(p)
     add_robot_arguments(p)

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from app.cli import DEMO_CLOUD, add_sld_arguments, params_from_args
+from app.cli import add_sld_arguments, params_from_args
 from app.options import add_robot_arguments, add_task_arguments, robot_from_args, task_from_args
 
 
@@ -19,8 +19,6 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "poses", help="select a collision-free blasting pose for every SLD",
         description="Generate SLDs from a cloud, then pick a manipulator pose for each that aims "
                     "the blasting nozzle at it (paper sections 2.2 and 3.1.4).")
-    p.add_argument("cloud", nargs="?", type=Path, default=DEMO_CLOUD,
-                   help="point cloud or mesh file; default: the bundled scanned panel")
     add_sld_arguments(p)
     add_robot_arguments(p)
     add_task_arguments(p)
