@@ -56,6 +56,8 @@ class App:
         self._shown: Published | None = None
         self._shown_cloud_id: int | None = None
         self._play_stop = threading.Event()
+        # Results arrive on the session's thread, GUI events on viser's pool: one lock for drawing.
+        self._draw_lock = threading.RLock()
         self._build_gui()
         self.session = Session(self._publish, self._notify, self._progress, pair_radius=0.5)
         self.robot_frame = server.scene.add_frame("/robot", show_axes=False)
@@ -109,7 +111,10 @@ class App:
             self.selected = gui.add_markdown("Click a disc to see its pose.")
             self.segment_choice = gui.add_dropdown("Segment", ("(none)",))
             self.play = gui.add_button("Play blast path", icon=viser.Icon.PLAYER_PLAY)
-            self.histogram = gui.add_plotly(visuals_empty_figure(), aspect=1.2)
+            # Built once; each segment only replaces the bar heights (plotly's figure
+            # construction takes ~70 ms, an update under 1 ms).
+            self._histogram_figure = histogram_figure()
+            self.histogram = gui.add_plotly(self._histogram_figure, aspect=1.2)
         with gui.add_folder("Metrics"):
             self.metrics = gui.add_markdown("")
         with gui.add_folder("Graph images", expand_by_default=False):
@@ -148,7 +153,8 @@ class App:
     def gui_task(self) -> TaskParams:
         lo, hi = self.standoff.value
         lo, hi = max(lo, 0.06), max(hi, lo)
-        return TaskParams(standoff_min=lo, standoff_nominal=0.5 * (lo + hi), standoff_max=hi,
+        nominal = min(max(TaskParams().standoff_nominal, lo), hi)  # the preferred length, kept in range
+        return TaskParams(standoff_min=lo, standoff_nominal=nominal, standoff_max=hi,
                           max_angle=math.radians(self.max_angle.value), clearance=self.clearance.value)
 
     def _submit_params(self) -> None:
@@ -203,6 +209,10 @@ class App:
             c.add_notification(title, message, color="red", auto_close_seconds=12.0)
 
     def _publish(self, published: Published) -> None:
+        with self._draw_lock:
+            self._publish_locked(published)
+
+    def _publish_locked(self, published: Published) -> None:
         self._play_stop.set()
         self._shown = published
         r = published.result
@@ -226,7 +236,9 @@ class App:
         self._show_segment()
 
     def _redraw(self) -> None:
-        if self._shown is not None:
+        with self._draw_lock:
+            if self._shown is None:
+                return
             with self.server.atomic():
                 self._draw_scene(self._shown, force_cloud=True)
 
@@ -293,11 +305,20 @@ class App:
         return None if run is None else run.sld_ids
 
     def _show_segment(self) -> None:
+        with self._draw_lock:
+            self._show_segment_locked()
+
+    def _show_segment_locked(self) -> None:
         ids = self._segment_ids()
-        if ids is None:
-            self.histogram.figure = visuals_empty_figure()
-            return
-        self.histogram.figure = histogram_figure(self._shown.result.poses.q[ids])
+        q = self._shown.result.poses.q[ids] if ids is not None else np.zeros((0, 6))
+        counts, _ = visuals.joint_histograms(q)
+        fig = self._histogram_figure
+        with fig.batch_update():
+            for k in range(6):
+                fig.data[k].y = counts[k]
+            fig.layout.title.text = (f"Joint angles (°) of the {len(q)} poses of {self.segment_choice.value}"
+                                     if ids is not None else "Pick a segment for its joint histograms")
+        self.histogram.figure = fig
 
     def _play_segment(self) -> None:
         ids = self._segment_ids()
@@ -400,27 +421,20 @@ def _wxyz(T: np.ndarray) -> np.ndarray:
     return np.array([w, x, y, z])
 
 
-def visuals_empty_figure():
-    import plotly.graph_objects as go
-
-    fig = go.Figure()
-    fig.update_layout(margin=dict(l=10, r=10, t=30, b=10), title="Pick a segment for its joint histograms")
-    return fig
-
-
-def histogram_figure(q: np.ndarray):
-    """Per-joint angle histograms of a segment's poses (the paper's figure 10)."""
+def histogram_figure():
+    """Six empty per-joint angle histograms (the paper's figure 10), bars filled in later."""
     import plotly.graph_objects as go
     from plotly.subplots import make_subplots
 
-    counts, edges = visuals.joint_histograms(q)
+    counts, edges = visuals.joint_histograms(np.zeros((0, 6)))
     centres = 0.5 * (edges[:-1] + edges[1:])
     fig = make_subplots(rows=3, cols=2, subplot_titles=[f"q{k + 1}" for k in range(6)], vertical_spacing=0.12)
     for k in range(6):
         fig.add_trace(go.Bar(x=centres, y=counts[k], width=edges[1] - edges[0], marker_color="#e6501e",
                              showlegend=False), row=k // 2 + 1, col=k % 2 + 1)
     fig.update_xaxes(range=[-180, 180], tickvals=[-180, -90, 0, 90, 180])
-    fig.update_layout(margin=dict(l=10, r=10, t=40, b=10), title=f"Joint angles (°) of {len(q)} poses")
+    fig.update_layout(margin=dict(l=10, r=10, t=40, b=10), title="Pick a segment for its joint histograms",
+                      title_font_size=12)
     return fig
 
 
