@@ -26,7 +26,8 @@ class PlanParams:
     """Row layout of the boustrophedon and the blasting rates of the paper's section 4."""
 
     row_spacing: float | None = None
-    """Distance between boustrophedon rows (m); None means one blast-spot diameter, 2μ."""
+    """Distance between boustrophedon rows (m); None tries 1.5μ and 2μ (a blast-spot
+    diameter) and keeps the shorter path."""
     spot_speed: float = 0.030
     """Blast-spot speed over the surface (m/s): 30 mm/s for a mid-range nozzle."""
     abrasive_per_metre: float = 0.5
@@ -89,11 +90,11 @@ class Plan:
     after: Metrics
 
 
-def boustrophedon(centres: np.ndarray, ids: np.ndarray, row_spacing: float) -> np.ndarray:
+def boustrophedon(centres: np.ndarray, ids: np.ndarray, row_spacing: float, rows_along: int = 0) -> np.ndarray:
     """Order SLDs ``ids`` (k,) in rows on their principal plane, alternating direction.
 
-    The rows run along the centres' first principal axis and are stacked along the second,
-    ``row_spacing`` (m) apart. Returns the reordered (k,) ids.
+    The rows run along the centres' first principal axis (``rows_along=0``) or second (1)
+    and are stacked along the other, ``row_spacing`` (m) apart. Returns the reordered ids.
     """
     ids = np.asarray(ids, dtype=np.int64)
     if len(ids) <= 2:
@@ -101,10 +102,23 @@ def boustrophedon(centres: np.ndarray, ids: np.ndarray, row_spacing: float) -> n
     c = centres[ids]
     rel = c - c.mean(axis=0)
     _, _, axes = np.linalg.svd(rel, full_matrices=False)
-    along, across = rel @ axes[0], rel @ axes[1]
+    along, across = rel @ axes[rows_along], rel @ axes[1 - rows_along]
     row = np.floor((across - across.min()) / row_spacing).astype(np.int64)
     direction = np.where(row % 2 == 0, 1.0, -1.0)
     return ids[np.lexsort((direction * along, row))]
+
+
+def shortest_boustrophedon(centres: np.ndarray, ids: np.ndarray, spacings: tuple[float, ...]) -> np.ndarray:
+    """The boustrophedon of ``ids`` with the least spot travel over the given row spacings (m)
+    and both row directions. Used alike for the baseline and for each segment."""
+    best, best_travel = None, np.inf
+    for spacing in spacings:
+        for rows_along in (0, 1):
+            order = boustrophedon(centres, ids, spacing, rows_along)
+            travel = float(np.linalg.norm(np.diff(centres[order], axis=0), axis=1).sum())
+            if travel < best_travel:
+                best, best_travel = order, travel
+    return best
 
 
 def plan_blasting(centres: np.ndarray, q: np.ndarray, labels: np.ndarray, radius: float,
@@ -123,10 +137,10 @@ def plan_blasting(centres: np.ndarray, q: np.ndarray, labels: np.ndarray, radius
     posed = np.flatnonzero(labels >= ISOLATED)
     if not np.isfinite(q[posed]).all():
         raise PlanError("every SLD with a segment label needs a finite pose")
-    spacing = 2.0 * radius if params.row_spacing is None else params.row_spacing
+    spacings = (1.5 * radius, 2.0 * radius) if params.row_spacing is None else (params.row_spacing,)
 
-    baseline = boustrophedon(centres, posed, spacing)
-    runs = [Run(int(s), boustrophedon(centres, np.flatnonzero(labels == s), spacing))
+    baseline = shortest_boustrophedon(centres, posed, spacings)
+    runs = [Run(int(s), shortest_boustrophedon(centres, np.flatnonzero(labels == s), spacings))
             for s in range(int(labels.max(initial=-1)) + 1)]
     runs += [Run(ISOLATED, np.array([k])) for k in np.flatnonzero(labels == ISOLATED)]
     ordered = link_runs(runs, q, continuous)

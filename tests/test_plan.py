@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from core.params import Params
-from core.plan import PlanError, PlanParams, Run, boustrophedon, cost, link_runs, plan_blasting
+from core.plan import PlanError, PlanParams, Run, boustrophedon, cost, link_runs, plan_blasting, shortest_boustrophedon
 from core.segment import ISOLATED, NO_POSE, segment_slds
 
 
@@ -95,3 +95,17 @@ def test_bad_inputs_are_refused():
         plan_blasting(np.zeros((1, 3)), np.full((1, 6), np.nan), np.array([0]), 0.04)
     with pytest.raises(PlanError, match="spot_speed must be positive"):
         PlanParams(spot_speed=0.0)
+
+
+def test_the_shortest_boustrophedon_is_kept_for_baseline_and_segments():
+    # A 10 × 3 grid, 4 cm apart: rows along the long side are shorter than across it.
+    g = np.arange(10) * 0.04
+    xx, yy = np.meshgrid(g, np.arange(3) * 0.04)
+    centres = np.c_[xx.ravel(), yy.ravel(), np.zeros(xx.size)]
+    ids = np.arange(len(centres))
+    candidates = [boustrophedon(centres, ids, s, axis) for s in (0.04, 0.06, 0.08) for axis in (0, 1)]
+    travel = [np.linalg.norm(np.diff(centres[c], axis=0), axis=1).sum() for c in candidates]
+    best = shortest_boustrophedon(centres, ids, (0.04, 0.06, 0.08))
+    assert np.linalg.norm(np.diff(centres[best], axis=0), axis=1).sum() == pytest.approx(min(travel))
+    assert min(travel) < max(travel)
+    assert sorted(best.tolist()) == ids.tolist()
