@@ -24,6 +24,7 @@ from app.robot_view import load_display_urdf
 from app.session import Published, Request, Session
 from app.uploads import UploadError, list_clouds, store_upload
 from core.export import PlanContext, plan_document, write_plan
+from core.graphs import combined_edges
 from core.params import Params
 from core.pipeline import robot_description
 from core.poses import STATUS_NAMES
@@ -56,6 +57,7 @@ class App:
         self._shown: Published | None = None
         self._shown_cloud_id: int | None = None
         self._play_stop = threading.Event()
+        self._discs = None
         # Results arrive on the session's thread, GUI events on viser's pool: one lock for drawing.
         self._draw_lock = threading.RLock()
         self._build_gui()
@@ -217,6 +219,9 @@ class App:
         self._shown = published
         r = published.result
         counts = r.poses.counts()
+        if len(r.slds) == 0:
+            self._notify("No SLDs", f"{published.cloud_path.name}: no planar patch of {r.params.n_min} points "
+                         f"within μ = {r.params.radius * 1000:.0f} mm; check the units (metres) or raise μ")
         with self.server.atomic():
             self.progress.visible = False
             self.status.content = (f"**{r.n_segments} segments**, {r.n_isolated} isolated, "
@@ -255,18 +260,20 @@ class App:
                 for client in self.server.get_clients().values():
                     self._frame_camera(client, cloud.points, published.T_world_base)
             self._shown_cloud_id = id(cloud)
+        if self._discs is not None:
+            self._discs.remove()
+            self._discs = None
         if len(r.slds):
             vertices, faces = visuals.unit_disc()
-            discs = scene.add_batched_meshes_simple(
+            self._discs = discs = scene.add_batched_meshes_simple(
                 "/slds", vertices, faces, batched_wxyzs=visuals.disc_rotations(r.slds.normals),
                 # Lifted 3 mm along the normal, so the discs are not buried in their own points.
                 batched_positions=(r.slds.centres + 0.003 * r.slds.normals).astype(np.float32),
                 batched_scales=np.full(len(r.slds), r.slds.radius, dtype=np.float32),
                 batched_colors=visuals.label_colors(r.labels), side="double", visible=self.show_discs.value)
             discs.on_click(self._on_disc_click)
-        i, j = r.criteria.i, r.criteria.j
-        keep = np.logical_and.reduce(list(_combined_mask(r).values())) if len(i) else np.zeros(0, bool)
-        scene.add_line_segments("/graph", visuals.edge_segments(r.slds.centres, i[keep], j[keep]),
+        i, j = combined_edges(r.criteria, r.params)
+        scene.add_line_segments("/graph", visuals.edge_segments(r.slds.centres, i, j),
                                 visuals.EDGE_RGB, thickness=0.002, visible=self.show_edges.value)
         blast, link = visuals.path_segments(r.plan, r.slds.centres)
         scene.add_line_segments("/paths/blast", blast, visuals.BLAST_RGB, thickness=0.004,
@@ -406,12 +413,6 @@ class App:
         side = side / np.linalg.norm(side) if np.linalg.norm(side) > 1e-6 else np.array([1.0, 0.0, 0.0])
         client.camera.position = centre + extent * (0.9 * towards_robot + 1.0 * side + [0.0, 0.0, -0.3])
         client.camera.look_at = centre
-
-
-def _combined_mask(r) -> dict[str, np.ndarray]:
-    from core.graphs import edge_masks
-
-    return edge_masks(r.criteria, r.params, r.params.combine)
 
 
 def _wxyz(T: np.ndarray) -> np.ndarray:
