@@ -7,6 +7,8 @@ set, it needs boxes or triangles); the KD-tree answers the cheap, batched questi
 
 from __future__ import annotations
 
+import math
+
 import coal
 import numpy as np
 from scipy.spatial import cKDTree
@@ -48,7 +50,10 @@ class Environment:
 
         starts, ends: (m, 3) m. Points within `ignore_radius` of `ends` are ignored (the
         target surface itself). Returns (m,) bool. Batched: segments are sampled every
-        `radius` and all samples are queried against the KD-tree at once.
+        `radius` / 2 and all samples are queried against the KD-tree at once, each within
+        sqrt(r² + (r/4)²): a point within `radius` of the axis is always within that of a
+        sample, so no blocking point is missed, and points up to 3% beyond the tube may count
+        (the safe side).
         """
         starts = np.asarray(starts, dtype=np.float64).reshape(-1, 3)
         ends = np.asarray(ends, dtype=np.float64).reshape(-1, 3)
@@ -62,12 +67,13 @@ class Environment:
         # hit point is always farther than ignore_radius from the target.
         t0 = ignore_radius + radius
         usable = np.maximum(length - t0, 0.0)
-        n_samp = np.ceil(usable / radius).astype(int) + 1
+        n_samp = np.ceil(usable / (0.5 * radius)).astype(int) + 1
         n_max = int(n_samp.max())
         frac = np.linspace(0.0, 1.0, n_max)
         t = t0 + usable[:, None] * frac[None, :]  # (m, n_max), duplicates harmless
         samples = ends[:, None, :] + unit[:, None, :] * t[:, :, None]
-        d, _ = self.tree.query(samples.reshape(-1, 3), k=1, distance_upper_bound=radius)
+        reach = radius * math.sqrt(1.0 + 1.0 / 16.0)  # half the sample spacing is r / 4
+        d, _ = self.tree.query(samples.reshape(-1, 3), k=1, distance_upper_bound=reach)
         hit = np.isfinite(d).reshape(m, n_max)
         hit &= (length > t0)[:, None]
         return hit.any(axis=1)

@@ -48,8 +48,9 @@ def suggest_base(centres: np.ndarray, normals: np.ndarray, robot: Robot, environ
                  task: TaskParams = TaskParams(), sample: int = 32) -> tuple[np.ndarray, float]:
     """The candidate base that gives the most valid poses, and that fraction of the sample.
 
-    centres, normals: (m, 3) SLDs; environment_points: (n, 3) the cloud. ``robot`` is used
-    to try the candidates and is left at its original base.
+    centres, normals: (m, 3) SLDs; environment_points: (n, 3) the cloud. Bases inside the
+    cloud are skipped. ``robot`` is used to try the candidates (so it must not be in use on
+    another thread meanwhile) and is left at its original base.
     """
     centres = np.asarray(centres, dtype=np.float64)
     normals = np.asarray(normals, dtype=np.float64)
@@ -64,6 +65,8 @@ def suggest_base(centres: np.ndarray, normals: np.ndarray, robot: Robot, environ
     try:
         for T in candidate_bases(centres, normals):
             robot.T_world_base = T
+            if robot.base_collision(env):
+                continue  # the base would stand inside the structure
             ok = int(select_poses(subset, robot, env, task, solver).ok.sum())
             if ok > best_ok:
                 best, best_ok = T, ok

@@ -23,10 +23,11 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from enum import IntEnum
 
+import numba
 import numpy as np
 import pinocchio as pin
 from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import breadth_first_order, connected_components
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from core.environment import Environment
@@ -219,13 +220,27 @@ def select_poses(slds: object, robot: Robot, environment_points: np.ndarray | En
             q_out[i, :len(found)] = found
             continue
         if depth < _DEPTH[Status.JOINT_LIMITS]:
-            # Nothing converged within the limits: an unclamped solve tells "beyond the
-            # joint limits" apart from "beyond the arm's reach".
+            # Nothing converged within the limits: unclamped solves from the fixed seeds tell
+            # "beyond the joint limits" apart from "beyond the arm's reach", and one that
+            # lands within the limits after whole turns is a pose the clamped search missed.
             c = cands[0] if len(cands) else first[i]
-            q0 = aim_seed_joint1(robot, fixed[0], Pb[i, c])
-            q, conv, _ = solve_aim(robot, Pb[i, c], Db[i, c], q0, unclamped)
-            if conv and robot.into_limits(q) is None:
-                depth, worst = _DEPTH[Status.JOINT_LIMITS], Status.JOINT_LIMITS
+            for seed in fixed:
+                q0 = aim_seed_joint1(robot, seed, Pb[i, c])
+                q, conv, _ = solve_aim(robot, Pb[i, c], Db[i, c], q0, unclamped)
+                if not conv:
+                    continue
+                fail = _check(robot, q, _aim_ok(robot, q, centres[i], normals[i], task), env, task)
+                if not isinstance(fail, Status):
+                    if len(cands):  # an aim whose stream was tested free
+                        found.append(fail)
+                        break
+                    continue
+                if _DEPTH[fail] > depth:
+                    depth, worst = _DEPTH[fail], fail
+            if found:
+                status[i] = Status.OK
+                q_out[i, 0] = found[0]
+                continue
         status[i] = worst if depth > _DEPTH[Status.STREAM_BLOCKED] else Status.OUT_OF_REACH
 
     standoff, angle = aim_of(robot, q_out[:, 0], centres, normals)
@@ -360,15 +375,42 @@ def _solve_order(centres: np.ndarray, base_pos: np.ndarray, radius: float
     g = g + g.T
     n_comp, labels = connected_components(g, directed=False)
     d_base = np.linalg.norm(centres - base_pos, axis=1)
-    roots = []
-    for comp in range(n_comp):
-        members = np.nonzero(labels == comp)[0]
-        roots.append(members[np.argmin(d_base[members])])  # argmin: first index on ties
-    roots.sort(key=lambda r: (d_base[r], r))
-    order = [breadth_first_order(g, r, directed=False, return_predecessors=False) for r in roots]
+    # Each component's root is its SLD nearest the base (lowest index on ties); components
+    # are taken in order of their roots' distance. One pass, however many components.
+    by_comp = np.lexsort((np.arange(m), d_base, labels))
+    roots = by_comp[np.r_[True, labels[by_comp][1:] != labels[by_comp][:-1]]]
+    roots = roots[np.lexsort((roots, d_base[roots]))]
+    order = _bfs_forest(g.indptr, g.indices, roots)
     _, nbrs = tree.query(centres, k=min(9, m), distance_upper_bound=radius)
     nbrs = np.asarray(nbrs).reshape(m, -1)[:, 1:]  # drop self; m marks "no neighbour"
-    return np.concatenate(order).astype(np.int64), nbrs
+    return order, nbrs
+
+
+@numba.njit(cache=True)
+def _bfs_forest(indptr, indices, roots):
+    """Breadth-first order of a CSR graph from each root in turn (as scipy's
+    breadth_first_order, neighbours in stored order), skipping nodes already visited."""
+    m = indptr.shape[0] - 1
+    seen = np.zeros(m, dtype=np.bool_)
+    order = np.empty(m, dtype=np.int64)
+    tail = 0
+    for r in roots:
+        if seen[r]:
+            continue
+        seen[r] = True
+        head = tail
+        order[tail] = r
+        tail += 1
+        while head < tail:
+            p = order[head]
+            head += 1
+            for e in range(indptr[p], indptr[p + 1]):
+                c = indices[e]
+                if not seen[c]:
+                    seen[c] = True
+                    order[tail] = c
+                    tail += 1
+    return order[:tail]
 
 
 def _fixed_seeds(robot: Robot, n: int) -> list[np.ndarray]:

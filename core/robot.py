@@ -112,11 +112,12 @@ class Robot:
             model, geom = pin.appendModel(model, tmodel, geom, tgeom,
                                           model.getFrameId(mount_nozzle_on), pin.SE3.Identity())
             key_parts += [tool_text, mount_nozzle_on]
+        odd = [f"{name} ({j.shortname()})" for name, j in zip(model.names[1:], model.joints[1:])
+               if not j.shortname().startswith("JointModelR") or j.nq != 1]
+        if odd:  # checked first: a continuous joint has nq = 2 and would read as a 7-DOF arm
+            raise RobotError(f"{path}: every joint must be a revolute joint with limits; not so: {odd}")
         if model.nq != 6 or model.nv != 6:
-            raise RobotError(f"{path}: expected a 6-DOF arm, the model has nq={model.nq}")
-        if not all(j.shortname().startswith("JointModelR") for j in model.joints[1:]):
-            raise RobotError(f"{path}: every joint must be revolute, got "
-                             f"{[j.shortname() for j in model.joints[1:]]}")
+            raise RobotError(f"{path}: expected a 6-DOF arm, the model has {model.nv} joints")
         if not model.existFrame(tool_frame):
             raise RobotError(f"{path}: no tool frame {tool_frame!r}; frames: {[f.name for f in model.frames]}")
 
@@ -220,6 +221,16 @@ class Robot:
 
     def environment_collision(self, q: np.ndarray, env: Environment, margin: float) -> bool:
         """Whether a moving link or the nozzle comes closer than `margin` (m) to `env`."""
+        # Nozzle and wrist first: they are closest to the surface and fail most often.
+        return self._collides(q, env, margin, reversed(self.moving_geoms))
+
+    def base_collision(self, env: Environment, margin: float = 0.0) -> bool:
+        """Whether the fixed base (geometry on no joint) comes closer than `margin` (m) to `env`:
+        a base standing inside the scanned structure."""
+        fixed = [i for i, g in enumerate(self.geom_model.geometryObjects) if g.parentJoint == 0]
+        return self._collides(self.home, env, margin, fixed)
+
+    def _collides(self, q: np.ndarray, env: Environment, margin: float, geoms) -> bool:
         if env.empty:
             return False
         req = self._env_requests.get(margin)
@@ -233,28 +244,13 @@ class Robot:
         R_wb, t_wb = self.T_world_base[:3, :3], self.T_world_base[:3, 3]
         res = self._env_result
         objs = self.geom_model.geometryObjects
-        # Nozzle and wrist first: they are closest to the surface and fail most often.
-        for i in reversed(self.moving_geoms):
+        for i in geoms:
             M = self.geom_data.oMg[i]
             T = coal.Transform3s(R_wb @ M.rotation, R_wb @ M.translation + t_wb)
             res.clear()
             if coal.collide(objs[i].geometry, T, env.octree, env.identity, req, res):
                 return True
         return False
-
-    def environment_distance(self, q: np.ndarray, env: Environment) -> float:
-        """Smallest coal distance (m) between a moving link or the nozzle and `env`."""
-        if env.empty:
-            return math.inf
-        Ts = self.geometry_placements(q)
-        best = math.inf
-        for i in self.moving_geoms:
-            T = coal.Transform3s(Ts[i][:3, :3].copy(), Ts[i][:3, 3].copy())
-            res = coal.DistanceResult()
-            d = coal.distance(self.geom_model.geometryObjects[i].geometry, T, env.octree,
-                              env.identity, coal.DistanceRequest(), res)
-            best = min(best, d)
-        return best
 
 
 def _excluded_pairs(model: pin.Model, geom: pin.GeometryModel, home: np.ndarray,

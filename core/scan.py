@@ -147,7 +147,10 @@ def sweep_configurations(robot: Robot, viewpoint: np.ndarray, params: ScanParams
 def sensor_poses(robot: Robot, Q: np.ndarray, T_flange_sensor: np.ndarray) -> np.ndarray:
     """(s, 4, 4) T_world_sensor of configurations Q (s, 6) rad: equation 2 in the world frame."""
     Q = np.asarray(Q, dtype=np.float64).reshape(-1, 6)
-    fid = robot.model.getFrameId("tool0")
+    flange = robot.nozzle_mount or "tool0"
+    if not robot.model.existFrame(flange):  # pinocchio would return an invalid id, and crash
+        raise ScanError(f"the robot has no flange frame {flange!r} to mount the scanner on")
+    fid = robot.model.getFrameId(flange)
     data = robot.model.createData()
     out = np.empty((len(Q), 4, 4))
     for i, q in enumerate(Q):

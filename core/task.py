@@ -53,9 +53,10 @@ class TaskParams:
         c = float(self.clearance)
         if not math.isfinite(c) or c < 0.0:
             raise TaskError(f"clearance must be a non-negative finite number, got {self.clearance!r}")
-        if self.stream_ignore_radius >= self.standoff_min:
-            raise TaskError("stream_ignore_radius must be shorter than standoff_min, got "
-                            f"{self.stream_ignore_radius!r} >= {self.standoff_min!r}")
+        if self.stream_ignore_radius + self.stream_radius >= self.standoff_min:
+            # Otherwise no stream of the shortest stand-off would ever be tested for blocking.
+            raise TaskError("stream_ignore_radius + stream_radius must be shorter than standoff_min, got "
+                            f"{self.stream_ignore_radius!r} + {self.stream_radius!r} >= {self.standoff_min!r}")
 
 
 def _positive(name: str, value: object) -> None:

@@ -29,3 +29,20 @@ def test_suggested_base_reaches_the_panel_and_leaves_the_robot_alone(panel):
     poses = select_poses(slds, robot, panel.points)
     assert fraction >= 0.9
     assert poses.ok.mean() >= 0.95
+
+
+def test_a_base_inside_the_structure_is_detected_and_never_suggested(panel):
+    from core.environment import Environment
+    from core.robot import base_pose
+
+    robot = Robot.default()
+    env = Environment(panel.points)
+    inside = panel.points.mean(axis=0)
+    robot.T_world_base = base_pose(*(inside - [0.0, 0.0, 0.1]))
+    assert robot.base_collision(env)
+    robot.T_world_base = base_pose(*(inside + [0.0, 0.0, 3.0]))
+    assert not robot.base_collision(env)
+    slds = generate_slds(panel.points, panel.normals)
+    T, _ = suggest_base(slds.centres, slds.normals, robot, panel.points)
+    robot.T_world_base = T
+    assert not robot.base_collision(env)

@@ -122,12 +122,19 @@ def test_known_failures_get_their_status():
 
 
 def test_joint_limits_status():
-    lo, up = Robot.default().lower.copy(), Robot.default().upper.copy()
-    lo[0], up[0] = -math.radians(60), math.radians(60)
     robot = Robot.default()
-    narrow = Robot(robot.urdf_path, joint_limits=(lo, up), home=robot.home)
     behind = Discs(np.array([[-1.2, 0.1, 1.0]]), np.array([[1.0, 0.0, 0.0]]))
     assert select_poses(behind, robot, np.zeros((0, 3))).status[0] == Status.OK
+    # Joint 1 within ±60° alone still reaches behind by flipping the arm over its top
+    # (A2 about -108°, A3 about -104°): a real pose, which the search must find.
+    lo, up = robot.lower.copy(), robot.upper.copy()
+    lo[0], up[0] = -math.radians(60), math.radians(60)
+    turned = select_poses(behind, Robot(robot.urdf_path, joint_limits=(lo, up), home=robot.home), np.zeros((0, 3)))
+    assert turned.status[0] == Status.OK
+    assert lo[0] <= turned.q[0, 0] <= up[0]
+    # Forbidding the elbow's backward bend as well leaves no pose within the limits.
+    lo[2] = 0.0
+    narrow = Robot(robot.urdf_path, joint_limits=(lo, up), home=robot.home)
     assert select_poses(behind, narrow, np.zeros((0, 3))).status[0] == Status.JOINT_LIMITS
 
 
@@ -177,8 +184,8 @@ def test_segments_blocked_matches_brute_force():
     t = np.clip(np.einsum("mnk,mk->mn", w, u), 0, L[:, None])
     dist = np.linalg.norm(w - t[..., None] * u[:, None], axis=2)
     far = np.linalg.norm(w, axis=2) > ign + r  # the sampled part starts at ign + r
-    sure = np.any((dist < r * 0.5) & far & (t > ign + r), axis=1)  # well inside the tube
-    never = ~np.any((dist < r) & (np.linalg.norm(w, axis=2) > ign), axis=1)
+    sure = np.any((dist <= r) & far & (t > ign + r), axis=1)  # anywhere inside the tube
+    never = ~np.any((dist < 1.031 * r) & (np.linalg.norm(w, axis=2) > ign), axis=1)
     assert np.all(got[sure]) and not np.any(got[never])
     assert sure.sum() > 20 and never.sum() > 20
 
@@ -234,6 +241,8 @@ def test_bad_inputs_raise_typed_errors():
         select_poses(Discs(np.full((1, 3), np.nan), np.ones((1, 3))), robot, np.zeros((0, 3)))
     with pytest.raises(TaskError, match="min <= nominal <= max"):
         TaskParams(standoff_min=0.3, standoff_nominal=0.2)
+    with pytest.raises(TaskError, match=r"stream_ignore_radius \+ stream_radius must be shorter"):
+        TaskParams(stream_ignore_radius=0.14, stream_radius=0.02)  # no stream would ever be tested
     with pytest.raises(PoseError, match="k must"):
         SolverParams(k=0)
     empty = select_poses(Discs(np.zeros((0, 3)), np.zeros((0, 3))), robot, np.zeros((0, 3)))
@@ -259,3 +268,22 @@ def test_cli_poses_writes_npz(tmp_path, capsys):
     assert np.all(np.isnan(d["q"][d["status"] != Status.OK]))
     with pytest.raises(ValueError, match="--tool-frame"):
         cli_poses.run(parser.parse_args(["poses", "--robot", "x.urdf"]))
+
+
+def test_segments_blocked_catches_points_at_the_rim_of_the_tube():
+    """Points just inside the tube's radius block wherever they sit between samples;
+    points just outside do not."""
+    rng = np.random.default_rng(3)
+    k = 200
+    r, ign = 0.03, 0.05
+    x = np.arange(k) * 1.0  # parallel vertical streams 1 m apart, each with one point
+    ends = np.c_[x, np.zeros(k), np.zeros(k)]
+    starts = ends + [0.0, 0.0, 0.3]
+    phi = rng.uniform(0, 2 * np.pi, k)
+    z = rng.uniform(ign + r + 0.01, 0.29, k)
+
+    def ring(scale):
+        return np.c_[x + scale * r * np.cos(phi), scale * r * np.sin(phi), z]
+
+    assert Environment(ring(0.98), 0.02).segments_blocked(starts, ends, r, ign).all()
+    assert not Environment(ring(1.05), 0.02).segments_blocked(starts, ends, r, ign).any()

@@ -221,3 +221,15 @@ def test_any_urdf_with_its_own_tool_frame(robot):
     np.testing.assert_allclose(Tt[:3, 3], Tf[:3, 3] + _nozzle_length() * Tf[:3, 2], atol=1e-12)
     text = resolve_package_uris(kr16_urdf_path().read_text(), kr16_urdf_path())
     assert "package://" not in text
+
+
+def test_a_continuous_joint_is_named_in_the_error(tmp_path):
+    from core.robot import resolve_package_uris
+
+    text = resolve_package_uris(kr16_urdf_path().read_text(), kr16_urdf_path())
+    start = text.index('<joint name="joint_a6" type="revolute">')
+    text = text[:start] + text[start:].replace('type="revolute"', 'type="continuous"', 1)
+    urdf = tmp_path / "kr16_continuous.urdf"
+    urdf.write_text(text)
+    with pytest.raises(RobotError, match=r"revolute joint with limits; not so: \['joint_a6"):
+        Robot(urdf, mount_nozzle_on="tool0")

@@ -211,3 +211,13 @@ def test_scan_cli_writes_a_loadable_cloud(tmp_path, capsys):
         run(parser.parse_args(["scan", "--scene", "channel", "--out", str(tmp_path / "c.txt")]))
     with pytest.raises(SystemExit):
         parser.parse_args(["scan", "--scene", "bascule", "--out", str(out)])
+
+
+def test_a_robot_without_the_flange_frame_is_refused_not_crashed():
+    from core.robot import Robot
+    from core.scan import ScanError, sensor_poses
+
+    robot = Robot.default()
+    robot.nozzle_mount = "no_such_flange"
+    with pytest.raises(ScanError, match="no flange frame 'no_such_flange'"):
+        sensor_poses(robot, np.zeros((1, 6)), np.eye(4))
