@@ -35,8 +35,9 @@ def _axis_angle(axis: np.ndarray, a: float) -> np.ndarray:
     return np.eye(3) + math.sin(a) * K + (1 - math.cos(a)) * K @ K
 
 
-def _urdf_chain_fk(path, q: np.ndarray, tip: str) -> np.ndarray:
-    """T_base_tip by multiplying the URDF's joint origins and axes (no pinocchio)."""
+def _urdf_chain_fk(path, q: np.ndarray, tip: str, n_revolute: int = 6) -> np.ndarray:
+    """T_base_tip by multiplying the URDF's joint origins and axes (no pinocchio); the chain
+    to ``tip`` must hold ``n_revolute`` revolute joints, taking q[0], q[1], ... in order."""
     root = ET.parse(path).getroot()
     joints = {j.find("child").get("link"): j for j in root.findall("joint")}
     chain = []
@@ -61,7 +62,7 @@ def _urdf_chain_fk(path, q: np.ndarray, tip: str) -> np.ndarray:
             R[:3, :3] = _axis_angle(axis, q[revolute.index(j)])
             T = T @ R
             k += 1
-    assert k == 6
+    assert k == n_revolute
     return T
 
 
@@ -114,8 +115,22 @@ def test_home_is_free_and_adjacent_pairs_are_excluded(robot):
 
 
 def test_self_collision_agrees_with_direct_coal_calls(robot):
-    """robot.self_collision against coal.collide on each checked pair, placed by the URDF chain."""
+    """robot.self_collision against coal.collide on each checked pair.
+
+    The arm's geometry placements are first checked against the URDF chain multiplied out by
+    hand (its collision origins are identity), so the direct coal calls use independently
+    confirmed placements.
+    """
     objs = robot.geom_model.geometryObjects
+    urdf = kr16_urdf_path()
+    for q in np.random.default_rng(1).uniform(robot.lower, robot.upper, (5, 6)):
+        Ts = robot.geometry_placements(q)
+        for obj, T in zip(objs, Ts):
+            link = obj.name.rsplit("_", 1)[0]
+            if link == "base_link":
+                assert np.allclose(T, np.eye(4)), link
+            elif link.startswith("link_"):
+                assert np.allclose(T, _urdf_chain_fk(urdf, q, link, int(link[-1])), atol=1e-9), link
     excluded = set(robot.excluded_pairs)
     pairs = [(a, b) for a in range(len(objs)) for b in range(a + 1, len(objs))
              if (objs[a].name, objs[b].name) not in excluded]
