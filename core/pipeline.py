@@ -122,7 +122,7 @@ class Pipeline:
         labels = cluster(criteria.n, i, j, posed=poses.ok)
         seconds["segments"] = time.perf_counter() - t
         t = time.perf_counter()
-        plan = plan_blasting(slds.centres, poses.q, labels, params.radius, self.plan_params)
+        plan = plan_blasting(slds.centres, poses.q, labels, params.radius, self.plan_params, edges=(i, j))
         seconds["plan"] = time.perf_counter() - t
         report("done", 1.0)
         result = Result(params=params, slds=slds, poses=poses, criteria=criteria, labels=labels,

@@ -1,17 +1,20 @@
 """Blasting order and its cost, before and after segmentation (paper section 4, Tables 2, 3).
 
 Before segmentation the paper blasts every SLD in one boustrophedon over the map, the stream
-never halted. After, each segment gets its own boustrophedon, isolated SLDs are blasted one by
-one, and the runs are linked with the stream halted. Linking moves are fast and carry no
-abrasive, so blast-spot travel counts only moves inside a run; joint movement counts both,
-reported apart.
+never halted. After, each segment is blasted along its own connections in the combined graph
+(a walk from its boustrophedon's start, halting only where the graph forces a jump), isolated
+SLDs are blasted one by one, and the runs are linked with the stream halted. Linking moves
+are fast and carry no abrasive, so blast-spot travel counts only moves inside a run; joint
+movement counts both, reported apart.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
+from scipy.spatial import cKDTree
 
 from core.graphs import joint_differences
 from core.segment import ISOLATED
@@ -122,11 +125,16 @@ def shortest_boustrophedon(centres: np.ndarray, ids: np.ndarray, spacings: tuple
 
 
 def plan_blasting(centres: np.ndarray, q: np.ndarray, labels: np.ndarray, radius: float,
-                  params: PlanParams = PlanParams(), continuous: np.ndarray | None = None) -> Plan:
+                  params: PlanParams = PlanParams(), continuous: np.ndarray | None = None,
+                  edges: tuple[np.ndarray, np.ndarray] | None = None) -> Plan:
     """Order the posed SLDs before and after segmentation and cost both orders.
 
     centres: (n, 3) m; q: (n, 6) rad; labels: (n,) from ``core.segment`` (segments 0..,
-    ISOLATED, NO_POSE: the last are left out); radius: μ (m), for the default row spacing.
+    ISOLATED, NO_POSE: the last are left out); radius: μ (m), for the default row spacing;
+    edges: the combined graph B as (k,) arrays i < j. With edges, each segment is walked
+    along B from its boustrophedon's start (``follow_graph``) and cut wherever two consecutive
+    SLDs are not joined (``split_at_gaps``), so the stream is only ever on between connected
+    SLDs.
     """
     centres = np.asarray(centres, dtype=np.float64)
     q = np.asarray(q, dtype=np.float64)
@@ -142,8 +150,13 @@ def plan_blasting(centres: np.ndarray, q: np.ndarray, labels: np.ndarray, radius
     baseline = shortest_boustrophedon(centres, posed, spacings)
     runs = [Run(int(s), shortest_boustrophedon(centres, np.flatnonzero(labels == s), spacings))
             for s in range(int(labels.max(initial=-1)) + 1)]
+    if edges is not None:
+        graph = _csr(len(labels), *edges)
+        runs = [Run(r.segment, follow_graph(r.sld_ids, centres, graph.indptr, graph.indices)) for r in runs]
     runs += [Run(ISOLATED, np.array([k])) for k in np.flatnonzero(labels == ISOLATED)]
     ordered = link_runs(runs, q, continuous)
+    if edges is not None:
+        ordered = split_at_gaps(ordered, len(labels), *edges)
     return Plan(
         runs=ordered,
         baseline=baseline,
@@ -152,32 +165,135 @@ def plan_blasting(centres: np.ndarray, q: np.ndarray, labels: np.ndarray, radius
     )
 
 
+def follow_graph(order: np.ndarray, centres: np.ndarray, indptr: np.ndarray, indices: np.ndarray) -> np.ndarray:
+    """Reorder SLDs ``order`` (k,) into a walk along B that halts the stream rarely.
+
+    From the first SLD of ``order``, the walk moves to the nearest unvisited neighbour in B
+    (CSR ``indptr``, ``indices``; centres (n, 3) m; ties go to the earlier in ``order``); with
+    no unvisited neighbour it jumps, stream halted, to the first unvisited SLD of ``order``.
+    On the demo scenes this blasts with less spot travel and joint movement than cutting the
+    boustrophedon at every gap, with a third of its halts.
+    """
+    order = np.asarray(order, dtype=np.int64)
+    rank = np.full(len(indptr) - 1, -1, dtype=np.int64)
+    rank[order] = np.arange(len(order))
+    return _walk(order, rank, np.asarray(centres, dtype=np.float64), indptr, indices)
+
+
+@numba.njit(cache=True)
+def _walk(order, rank, centres, indptr, indices):
+    k = order.shape[0]
+    out = np.empty(k, dtype=np.int64)
+    seen = np.zeros(k, dtype=np.bool_)  # by rank
+    first_unseen = 0
+    for step in range(k):
+        best = -1
+        best_d2 = np.inf
+        if step > 0:
+            current = out[step - 1]
+            for e in range(indptr[current], indptr[current + 1]):
+                c = indices[e]
+                r = rank[c]
+                if r < 0 or seen[r]:
+                    continue
+                d2 = 0.0
+                for x in range(3):
+                    d2 += (centres[c, x] - centres[current, x]) ** 2
+                if d2 < best_d2 or (d2 == best_d2 and r < best):
+                    best, best_d2 = r, d2
+        if best < 0:
+            while seen[first_unseen]:
+                first_unseen += 1
+            best = first_unseen
+        seen[best] = True
+        out[step] = order[best]
+    return out
+
+
+def _csr(n: int, i: np.ndarray, j: np.ndarray):
+    from scipy.sparse import coo_matrix
+
+    g = coo_matrix((np.ones(len(i), dtype=np.int8), (i, j)), shape=(n, n)).tocsr()
+    return (g + g.T).tocsr()
+
+
+def split_at_gaps(runs: tuple[Run, ...], n: int, i: np.ndarray, j: np.ndarray) -> tuple[Run, ...]:
+    """Cut runs between consecutive SLDs that no edge (i, j) of B joins, among n SLDs.
+
+    A boustrophedon row can pass between SLDs that are close but not connected (their poses
+    or planes differ too much): the spot must not blast across such a step, so the stream is
+    halted there and the move is linking. Pieces keep their segment label and order.
+    """
+    keys = np.sort(np.minimum(i, j).astype(np.int64) * n + np.maximum(i, j))
+    out: list[Run] = []
+    for run in runs:
+        ids = run.sld_ids
+        if len(ids) < 2 or len(keys) == 0:
+            out += [run] if len(ids) < 2 else [Run(run.segment, ids[k:k + 1]) for k in range(len(ids))]
+            continue
+        step = np.minimum(ids[:-1], ids[1:]) * n + np.maximum(ids[:-1], ids[1:])
+        at = np.minimum(np.searchsorted(keys, step), len(keys) - 1)
+        cuts = np.flatnonzero(keys[at] != step) + 1
+        out += [Run(run.segment, piece) for piece in np.split(ids, cuts)]
+    return tuple(out)
+
+
 def link_runs(runs: list[Run], q: np.ndarray, continuous: np.ndarray | None = None) -> tuple[Run, ...]:
     """Order runs greedily so each linking move is the shortest joint move available.
 
     Starts with the first run (the largest segment); each next run is the remaining one whose
     first or last pose is nearest (summed absolute joint difference) to the current last pose,
-    reversed when entered from its end.
+    reversed when entered from its end. A KD-tree in the L1 metric finds the nearest end, so
+    tens of thousands of runs (isolated SLDs) link in well under a second; with continuous
+    joints, whose differences wrap, every end is compared instead.
     """
     if not runs:
         return ()
-    remaining = list(range(1, len(runs)))
-    heads = np.array([q[r.sld_ids[0]] for r in runs])
-    tails = np.array([q[r.sld_ids[-1]] for r in runs])
+    ends = np.array([q[r.sld_ids[e]] for r in runs for e in (0, -1)])  # (2R, 6): head, tail, ...
+    wraps = continuous is not None and bool(np.any(continuous))
+    nearest = _brute_nearest(ends, continuous) if wraps else _tree_nearest(ends)
+    used = np.zeros(len(runs), dtype=bool)
+    used[0] = True
     ordered = [runs[0]]
-    exit_pose = tails[0]
-    while remaining:
-        cand = np.array(remaining)
-        to_head = joint_differences(np.broadcast_to(exit_pose, heads[cand].shape), heads[cand], continuous).sum(axis=1)
-        to_tail = joint_differences(np.broadcast_to(exit_pose, tails[cand].shape), tails[cand], continuous).sum(axis=1)
-        k = int(np.argmin(np.minimum(to_head, to_tail)))
-        chosen = runs[cand[k]]
-        if to_tail[k] < to_head[k]:
+    for _ in range(len(runs) - 1):
+        k = nearest(q[ordered[-1].sld_ids[-1]], used)
+        chosen = runs[k // 2]
+        if k % 2 == 1:  # entered from its tail
             chosen = Run(chosen.segment, chosen.sld_ids[::-1].copy())
+        used[k // 2] = True
         ordered.append(chosen)
-        exit_pose = q[chosen.sld_ids[-1]]
-        remaining.pop(k)
     return tuple(ordered)
+
+
+def _brute_nearest(ends: np.ndarray, continuous: np.ndarray | None):
+    def nearest(pose: np.ndarray, used: np.ndarray) -> int:
+        d = joint_differences(np.broadcast_to(pose, ends.shape), ends, continuous).sum(axis=1)
+        d[np.repeat(used, 2)] = np.inf
+        return int(np.argmin(d))
+    return nearest
+
+
+def _tree_nearest(ends: np.ndarray):
+    """Nearest unused end by L1 distance; the tree is rebuilt over the unused ends whenever
+    half of those it holds are used, so each query looks at few used ones."""
+    state = {"ids": np.arange(len(ends)), "tree": cKDTree(ends), "picked": 0}
+
+    def nearest(pose: np.ndarray, used: np.ndarray) -> int:
+        ids = state["ids"]
+        if 4 * state["picked"] > len(ids):  # each pick uses two ends: half the tree is used
+            ids = np.flatnonzero(~np.repeat(used, 2))
+            state["ids"], state["tree"], state["picked"] = ids, cKDTree(ends[ids]), 0
+        state["picked"] += 1
+        k = 8
+        while True:
+            k = min(k, len(ids))
+            _, hits = state["tree"].query(pose, k=k, p=1)
+            hits = np.atleast_1d(hits)
+            free = hits[~used[ids[hits] // 2]]
+            if len(free):
+                return int(ids[free[0]])
+            k *= 4
+    return nearest
 
 
 def cost(runs: tuple[Run, ...] | list[Run], centres: np.ndarray, q: np.ndarray, params: PlanParams = PlanParams(),

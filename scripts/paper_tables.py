@@ -48,13 +48,13 @@ def main() -> None:
     print("Table 2, blast-spot travel (m) before → after segmentation:")
     print()
     print("| experiment | paper | ours | paper saved | ours saved | our abrasive saved | our time saved | "
-          "travel per SLD paper / ours, after |")
-    print("|---|---|---|---|---|---|---|---|")
+          "travel per SLD paper / ours, after | our stream halts after |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for e, s, ps, _, pt, _, _, _, ok, _, _, b, a in rows:
         print(f"| {e} | {pt[0]} → {pt[1]} | {b.blast_travel_m:.0f} → {a.blast_travel_m:.0f} | {pt[2]} | "
               f"{pct(b.blast_travel_m, a.blast_travel_m)} | {b.abrasive_kg - a.abrasive_kg:.0f} kg | "
               f"{(b.blast_time_s - a.blast_time_s) / 60:.0f} min | "
-              f"{100 * pt[1] / ps:.1f} / {100 * a.blast_travel_m / ok:.1f} cm |")
+              f"{100 * pt[1] / ps:.1f} / {100 * a.blast_travel_m / ok:.1f} cm | {a.stream_halts} |")
     print()
     print("Table 3, total joint movement (rad) before → after (ours: blasting + linking, and per joint):")
     print()

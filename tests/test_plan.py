@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from core.params import Params
-from core.plan import PlanError, PlanParams, Run, boustrophedon, cost, link_runs, plan_blasting, shortest_boustrophedon
+from core.plan import (PlanError, PlanParams, Run, boustrophedon, cost, follow_graph, link_runs, plan_blasting,
+                       shortest_boustrophedon, split_at_gaps)
 from core.segment import ISOLATED, NO_POSE, segment_slds
 
 
@@ -109,3 +110,56 @@ def test_the_shortest_boustrophedon_is_kept_for_baseline_and_segments():
     assert np.linalg.norm(np.diff(centres[best], axis=0), axis=1).sum() == pytest.approx(min(travel))
     assert min(travel) < max(travel)
     assert sorted(best.tolist()) == ids.tolist()
+
+
+def test_kd_tree_linking_equals_the_brute_force_greedy():
+    # Joint angles within ±1.5 rad: wrapping a 'continuous' joint changes no difference, so the
+    # brute-force search (taken when a joint is continuous) is a reference for the KD-tree one.
+    rng = np.random.default_rng(4)
+    q = rng.uniform(-1.5, 1.5, (900, 6))
+    runs = [Run(-1, np.array([k])) for k in range(700)]
+    runs += [Run(s, np.arange(700 + 20 * s, 720 + 20 * s)) for s in range(10)]
+    tree = link_runs(runs, q)
+    brute = link_runs(runs, q, continuous=np.array([False] * 5 + [True]))
+    assert [r.sld_ids.tolist() for r in tree] == [r.sld_ids.tolist() for r in brute]
+    assert sorted(int(k) for r in tree for k in r.sld_ids) == list(range(900))
+
+
+def test_runs_are_cut_where_the_combined_graph_has_no_edge():
+    ids = np.array([4, 7, 2, 9, 5])
+    # Edges 4-7, 2-7, 5-9: the step 2 -> 9 is not an edge, so the run splits there.
+    pieces = split_at_gaps((Run(0, ids), Run(ISOLATED, np.array([3]))), 10,
+                           np.array([4, 2, 5]), np.array([7, 7, 9]))
+    assert [p.sld_ids.tolist() for p in pieces] == [[4, 7, 2], [9, 5], [3]]
+    assert [p.segment for p in pieces] == [0, 0, ISOLATED]
+
+
+def test_every_stream_on_step_of_a_plan_is_an_edge_of_the_combined_graph():
+    from core.graphs import combined_edges, pair_criteria
+
+    centres, normals, q = two_walls(np.random.default_rng(5))
+    q[::7, 0] += 0.5  # some neighbours' poses differ past τq1: B has gaps inside the walls
+    params = Params()
+    i, j = combined_edges(pair_criteria(centres, normals, q, params.tau_d), params)
+    labels = segment_slds(centres, normals, q, params)
+    plan = plan_blasting(centres, q, labels, 0.04, edges=(i, j))
+    edges = {(int(a), int(b)) for a, b in zip(i, j)}
+    steps = [(int(min(a, b)), int(max(a, b))) for r in plan.runs for a, b in zip(r.sld_ids, r.sld_ids[1:])]
+    assert steps and all(s in edges for s in steps)
+    unsplit = plan_blasting(centres, q, labels, 0.04)
+    assert len(plan.runs) > len(unsplit.runs)
+    assert sorted(int(k) for r in plan.runs for k in r.sld_ids) == np.flatnonzero(labels >= ISOLATED).tolist()
+
+
+def test_the_walk_follows_the_graph_instead_of_the_row_order():
+    from scipy.sparse import coo_matrix
+
+    # A chain 0-1-2-3-4 along x, visited in a scrambled row order: the walk needs no jump.
+    centres = np.c_[np.arange(5) * 0.04, np.zeros(5), np.zeros(5)]
+    g = coo_matrix((np.ones(4), ([0, 1, 2, 3], [1, 2, 3, 4])), shape=(5, 5)).tocsr()
+    g = (g + g.T).tocsr()
+    assert follow_graph(np.array([0, 2, 4, 1, 3]), centres, g.indptr, g.indices).tolist() == [0, 1, 2, 3, 4]
+    # Two separate chains: one jump, to the first unvisited SLD of the given order.
+    g2 = coo_matrix((np.ones(2), ([0, 3], [1, 4])), shape=(5, 5)).tocsr()
+    g2 = (g2 + g2.T).tocsr()
+    assert follow_graph(np.array([0, 3, 2, 1, 4]), centres, g2.indptr, g2.indices).tolist() == [0, 1, 3, 4, 2]
