@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import os
 import math
 import threading
 import time
@@ -57,11 +58,15 @@ class App:
         self._shown: Published | None = None
         self._shown_cloud_id: int | None = None
         self._play_stop = threading.Event()
-        self._discs = None
+        self._layers: dict[str, object] = {}  # layer name -> scene handle, for visibility toggles
+        self._syncing_choice = False
+        self._robot_lock = threading.Lock()  # the play thread and disc clicks both pose the robot
         # Results arrive on the session's thread, GUI events on viser's pool: one lock for drawing.
         self._draw_lock = threading.RLock()
         self._build_gui()
-        self.session = Session(self._publish, self._notify, self._progress, pair_radius=0.5)
+        # Pairs are cached up to τd itself: lowering τd reuses them, raising it re-queries the
+        # KD-tree (milliseconds), and memory stays that of the current graph.
+        self.session = Session(self._publish, self._notify, self._progress, pair_radius=0.0)
         self.robot_frame = server.scene.add_frame("/robot", show_axes=False)
         self.urdf_view = ViserUrdf(server, load_display_urdf(self.session.robot), root_node_name="/robot/arm")
         self.urdf_view.update_cfg(self.session.robot.home)
@@ -103,7 +108,9 @@ class App:
             self.use_p = gui.add_checkbox("Combine p graph", "p" in d.combine)
             self.use_q = gui.add_checkbox("Combine q graph", "q" in d.combine)
         with gui.add_folder("Task"):
-            self.standoff = gui.add_multi_slider("Stand-off (m)", 0.05, 0.6, 0.01,
+            # From 0.07 m: the stream must be longer than the 5 cm ignored around its target
+            # plus its 1 cm radius, or it could never be tested for blocking.
+            self.standoff = gui.add_multi_slider("Stand-off (m)", 0.07, 0.6, 0.01,
                                                  (t.standoff_min, t.standoff_max))
             self.max_angle = gui.add_slider("Max incidence (°)", 5.0, 80.0, 1.0, math.degrees(t.max_angle))
             self.clearance = gui.add_slider("Clearance (m)", 0.0, 0.1, 0.005, t.clearance)
@@ -120,6 +127,8 @@ class App:
         with gui.add_folder("Metrics"):
             self.metrics = gui.add_markdown("")
         with gui.add_folder("Graph images", expand_by_default=False):
+            gui.add_markdown("SLDs ordered by segment; black: an edge. Only SLDs within τd are ever "
+                             "compared, so θ, p and q show their edges among those.")
             blank = np.full((8, 8, 3), 255, dtype=np.uint8)
             self.graph_images = {name: gui.add_image(blank, label=label) for name, label in
                                  (("theta", "θ normals"), ("d", "d centres"), ("p", "p planes"),
@@ -133,9 +142,9 @@ class App:
             handle.on_update(lambda _: self._submit_params())
         for handle in (self.standoff, self.max_angle, self.clearance):
             handle.on_update(lambda _: self._submit_task())
-        for handle in (self.show_cloud, self.color_by, self.show_discs, self.show_edges, self.show_paths,
-                       self.show_robot):
-            handle.on_update(lambda _: self._redraw())
+        self.color_by.on_update(lambda _: self._redraw())
+        for handle in (self.show_cloud, self.show_discs, self.show_edges, self.show_paths, self.show_robot):
+            handle.on_update(lambda _: self._apply_visibility())
         self.cloud_choice.on_update(lambda _: self._choose_cloud())
         self.upload.on_upload(self._on_upload)
         self.move_base.on_update(lambda _: self._toggle_base_control())
@@ -154,7 +163,7 @@ class App:
 
     def gui_task(self) -> TaskParams:
         lo, hi = self.standoff.value
-        lo, hi = max(lo, 0.06), max(hi, lo)
+        hi = max(hi, lo)
         nominal = min(max(TaskParams().standoff_nominal, lo), hi)  # the preferred length, kept in range
         return TaskParams(standoff_min=lo, standoff_nominal=nominal, standoff_max=hi,
                           max_angle=math.radians(self.max_angle.value), clearance=self.clearance.value)
@@ -172,19 +181,29 @@ class App:
 
     # ---- clouds ----------------------------------------------------------------------------
     def refresh_cloud_list(self, select: Path | None = None) -> None:
+        """List the clouds of the data and upload folders; open ``select`` if given."""
         clouds = [p for folder in (*self.config.data_dirs, self.config.upload_dir) for p in list_clouds(folder)]
         if select is not None and select not in clouds:
             clouds.append(select)
         self._choices = {p.name: p for p in clouds}
-        self.cloud_choice.options = tuple(self._choices) or ("(none)",)
+        self._syncing_choice = True  # new options make viser pick one: that is not the user's choice
+        try:
+            self.cloud_choice.options = tuple(self._choices) or ("(none)",)
+            shown = select if select is not None else (self._shown.cloud_path if self._shown else None)
+            if shown is not None and shown.name in self._choices:
+                self.cloud_choice.value = shown.name
+        finally:
+            self._syncing_choice = False
         if select is not None:
-            self.cloud_choice.value = select.name  # triggers _choose_cloud
+            self.open(select)
 
     def open(self, path: Path) -> int:
         """Open a cloud (the session places the robot and computes everything)."""
         return self.session.submit(Request(cloud_path=path, params=self.gui_params(), task=self.gui_task()))
 
     def _choose_cloud(self) -> None:
+        if self._syncing_choice:
+            return
         path = self._choices.get(self.cloud_choice.value)
         if path is not None and (self._shown is None or self._shown.cloud_path != path):
             self.open(path)
@@ -201,12 +220,20 @@ class App:
 
     # ---- results ---------------------------------------------------------------------------
     def _progress(self, stage: str, fraction: float) -> None:
-        self.progress.visible = stage != "done"
+        if stage in ("done", "failed"):
+            self.progress.visible = False
+            if stage == "failed" and self._shown is None:
+                self.status.content = "No cloud open: pick or upload one."
+            return
+        self.progress.visible = True
         self.progress.value = float(np.clip(100.0 * fraction, 0.0, 100.0))
-        self.status.content = f"Working: **{stage}**…" if stage != "done" else self.status.content
+        self.status.content = f"Working: **{stage}**…"
 
     def _notify(self, title: str, message: str, client: viser.ClientHandle | None = None) -> None:
         log.warning("%s: %s", title, message)
+        # The browser needs file names, not where the server keeps them.
+        for folder in (*self.config.data_dirs, self.config.upload_dir):
+            message = message.replace(f"{folder.resolve()}{os.sep}", "").replace(f"{folder}{os.sep}", "")
         for c in [client] if client is not None else self.server.get_clients().values():
             c.add_notification(title, message, color="red", auto_close_seconds=12.0)
 
@@ -235,51 +262,68 @@ class App:
                                                             r.n_isolated, len(r.slds), int(r.poses.ok.sum()))
             names = tuple(f"segment {k + 1} ({int(np.sum(r.labels == k))} SLDs)" for k in range(r.n_segments))
             self.segment_choice.options = names or ("(none)",)
+            if published.cloud_path.name in self._choices and self.cloud_choice.value != published.cloud_path.name:
+                self._syncing_choice = True
+                try:
+                    self.cloud_choice.value = published.cloud_path.name
+                finally:
+                    self._syncing_choice = False
             for name, image in visuals.graph_images(r.criteria, r.params, r.labels).items():
                 self.graph_images[name].image = image
             self._draw_scene(published)
         self._show_segment()
 
     def _redraw(self) -> None:
+        """Colour-by changed: send the cloud again. Layer toggles only show or hide nodes."""
         with self._draw_lock:
             if self._shown is None:
                 return
             with self.server.atomic():
                 self._draw_scene(self._shown, force_cloud=True)
 
+    def _apply_visibility(self) -> None:
+        with self._draw_lock:
+            for name, box in (("cloud", self.show_cloud), ("discs", self.show_discs), ("graph", self.show_edges),
+                              ("blast", self.show_paths), ("link", self.show_paths)):
+                handle = self._layers.get(name)
+                if handle is not None:
+                    handle.visible = box.value
+            self.robot_frame.visible = self.show_robot.value
+
     def _draw_scene(self, published: Published, force_cloud: bool = False) -> None:
         scene = self.server.scene
         r = published.result
         cloud = published.cloud
+        layers = self._layers
         if force_cloud or self._shown_cloud_id != id(cloud) or self.color_by.value == "segment":
             colors = (visuals.point_colors_by_segment(r.slds.point_labels, r.labels)
                       if self.color_by.value == "segment" else visuals.height_colors(cloud.points))
-            scene.add_point_cloud("/cloud", cloud.points.astype(np.float32), colors, point_size=0.003,
-                                  precision="float32", visible=self.show_cloud.value)
+            layers["cloud"] = scene.add_point_cloud("/cloud", cloud.points.astype(np.float32), colors,
+                                                    point_size=0.003, precision="float32",
+                                                    visible=self.show_cloud.value)
             if self._shown_cloud_id != id(cloud):
                 for client in self.server.get_clients().values():
                     self._frame_camera(client, cloud.points, published.T_world_base)
             self._shown_cloud_id = id(cloud)
-        if self._discs is not None:
-            self._discs.remove()
-            self._discs = None
+        if layers.get("discs") is not None:
+            layers.pop("discs").remove()  # an empty SLD set must not leave the old discs shown
         if len(r.slds):
             vertices, faces = visuals.unit_disc()
-            self._discs = discs = scene.add_batched_meshes_simple(
+            layers["discs"] = scene.add_batched_meshes_simple(
                 "/slds", vertices, faces, batched_wxyzs=visuals.disc_rotations(r.slds.normals),
                 # Lifted 3 mm along the normal, so the discs are not buried in their own points.
                 batched_positions=(r.slds.centres + 0.003 * r.slds.normals).astype(np.float32),
                 batched_scales=np.full(len(r.slds), r.slds.radius, dtype=np.float32),
                 batched_colors=visuals.label_colors(r.labels), side="double", visible=self.show_discs.value)
-            discs.on_click(self._on_disc_click)
+            layers["discs"].on_click(self._on_disc_click)
         i, j = combined_edges(r.criteria, r.params)
-        scene.add_line_segments("/graph", visuals.edge_segments(r.slds.centres, i, j),
-                                visuals.EDGE_RGB, thickness=0.002, visible=self.show_edges.value)
+        layers["graph"] = scene.add_line_segments("/graph", visuals.edge_segments(r.slds.centres, i, j),
+                                                  visuals.EDGE_RGB, thickness=0.002, visible=self.show_edges.value)
         blast, link = visuals.path_segments(r.plan, r.slds.centres)
-        scene.add_line_segments("/paths/blast", blast, visuals.BLAST_RGB, thickness=0.004,
-                                visible=self.show_paths.value)
-        scene.add_line_segments("/paths/link", link, visuals.LINK_RGB, thickness=0.0015,
-                                visible=self.show_paths.value)
+        layers["blast"] = scene.add_line_segments("/paths/blast", blast, visuals.BLAST_RGB, thickness=0.004,
+                                                  visible=self.show_paths.value)
+        layers["link"] = scene.add_line_segments("/paths/link", link, visuals.LINK_RGB, thickness=0.0015,
+                                                 visible=self.show_paths.value)
         self._place_robot(published.T_world_base)
         T = published.T_world_base
         if self.base_control is not None:
@@ -301,23 +345,28 @@ class App:
                                  f"centre {np.round(r.slds.centres[k], 3).tolist()} m  \n"
                                  f"joints (°): {joints}")
         if np.isfinite(q).all():
-            self.urdf_view.update_cfg(q)
+            self._pose_robot(q)
 
-    def _segment_ids(self) -> np.ndarray | None:
-        shown = self._shown
+    def _segment_ids(self, shown: Published | None) -> np.ndarray | None:
+        """The picked segment's SLDs in blasting order (all its runs), from one shown result."""
         if shown is None or not self.segment_choice.value.startswith("segment "):
             return None
         label = int(self.segment_choice.value.split()[1]) - 1
-        run = next((r for r in shown.result.plan.runs if r.segment == label), None)
-        return None if run is None else run.sld_ids
+        pieces = [r.sld_ids for r in shown.result.plan.runs if r.segment == label]
+        return np.concatenate(pieces) if pieces else None
+
+    def _pose_robot(self, q: np.ndarray) -> None:
+        with self._robot_lock:
+            self.urdf_view.update_cfg(q)
 
     def _show_segment(self) -> None:
         with self._draw_lock:
             self._show_segment_locked()
 
     def _show_segment_locked(self) -> None:
-        ids = self._segment_ids()
-        q = self._shown.result.poses.q[ids] if ids is not None else np.zeros((0, 6))
+        shown = self._shown
+        ids = self._segment_ids(shown)
+        q = shown.result.poses.q[ids] if ids is not None else np.zeros((0, 6))
         counts, _ = visuals.joint_histograms(q)
         fig = self._histogram_figure
         with fig.batch_update():
@@ -328,10 +377,11 @@ class App:
         self.histogram.figure = fig
 
     def _play_segment(self) -> None:
-        ids = self._segment_ids()
+        shown = self._shown
+        ids = self._segment_ids(shown)
         if ids is None:
             return
-        q = self._shown.result.poses.q[ids]
+        q = shown.result.poses.q[ids]
         self._play_stop.set()
         stop = threading.Event()
         self._play_stop = stop
@@ -340,7 +390,7 @@ class App:
             for row in q:
                 if stop.is_set():
                     return
-                self.urdf_view.update_cfg(row)
+                self._pose_robot(row)
                 time.sleep(0.04)
 
         threading.Thread(target=play, daemon=True, name="sldseg-play").start()
@@ -386,6 +436,10 @@ class App:
                           robot=dict(robot_description(self.session.robot), T_world_base=shown.T_world_base.tolist()))
         stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
         folder = self.config.out_dir / f"{shown.cloud_path.stem}-{stamp}"
+        for k in range(2, 1000):  # two exports within a second must not overwrite each other
+            if not folder.exists():
+                break
+            folder = self.config.out_dir / f"{shown.cloud_path.stem}-{stamp}-{k}"
         return write_plan(plan_document(r.plan, ctx), folder)
 
     def _on_export(self, event: viser.GuiEvent) -> None:

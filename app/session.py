@@ -94,6 +94,7 @@ class Session:
         self._busy = False
         self._pipeline: Pipeline | None = None
         self._cloud_path: Path | None = None
+        self._staged: tuple[Path, Cloud, np.ndarray] | None = None
         self.latest: Published | None = None
         self._worker = threading.Thread(target=self._run_forever, name="sldseg-session", daemon=True)
         self._worker.start()
@@ -137,7 +138,7 @@ class Session:
                 pass
             except Exception as exc:  # a bug must reach the user, not kill the worker
                 log.exception("job %d failed", generation)
-                self._notify("Computation failed", f"{type(exc).__name__}: {exc}")
+                self._fail("Computation failed", f"{type(exc).__name__}: {exc}")
             finally:
                 with self._lock:
                     self._busy = False
@@ -148,40 +149,72 @@ class Session:
         if generation != self._generation:
             raise Superseded
 
-    def _run(self, request: Request, generation: int) -> Published | None:
-        new_cloud = request.cloud_path is not None and request.cloud_path != self._cloud_path
-        if new_cloud and not self._open_cloud(request.cloud_path, request.params or self.params, generation):
-            return None
-        if self._pipeline is None:
-            return None
-        params = request.params or self.params
-        task = request.task or self.task
-        # A new cloud comes with its own base (stored beside it, or suggested).
-        if not new_cloud and request.T_world_base is not None:
-            self._pipeline.set_base(request.T_world_base)
-        self._pipeline.set_task(task)
+    def _fail(self, title: str, message: str) -> None:
+        """Tell the user, and show again what is current (the screen may say 'working')."""
+        self._notify(title, message)
+        self._progress("failed", 0.0)
+        if self.latest is not None:
+            self._publish(self.latest)
 
+    def _reporter(self, generation: int) -> Callable[[str, float], None]:
         def report(stage: str, fraction: float) -> None:
             self._check(generation)
             self._progress(stage, fraction)
+        return report
 
-        result = self._pipeline.run(params, progress=report)
+    def _run(self, request: Request, generation: int) -> Published | None:
+        params = request.params or self.params
+        task = request.task or self.task
+        if request.cloud_path is not None and request.cloud_path != self._cloud_path:
+            return self._run_new_cloud(request.cloud_path, params, task, generation)
+        if self._pipeline is None:
+            return None
+        if request.T_world_base is not None:
+            self._pipeline.set_base(request.T_world_base)
+        self._pipeline.set_task(task)
+        result = self._pipeline.run(params, progress=self._reporter(generation))
         self.params, self.task = params, task
         self._check(generation)
         return Published(generation=generation, cloud=self._pipeline.cloud, cloud_path=self._cloud_path,
                          result=result, T_world_base=self.robot.T_world_base.copy(), task=task)
 
-    def _open_cloud(self, path: Path, params: Params, generation: int) -> bool:
-        """Load a cloud and place the robot for it; on failure tell the user and keep the old one."""
-        self._progress("loading", 0.0)
+    def _run_new_cloud(self, path: Path, params: Params, task: TaskParams, generation: int) -> Published | None:
+        """Open a cloud, place the robot and compute; the old cloud stays current until this
+        succeeds, and comes back if anything fails."""
+        previous_base = self.robot.T_world_base.copy()
         try:
-            cloud = load_cloud(path, n_min=params.n_min)
-        except ValueError as exc:
-            self._notify("Cannot open the cloud", str(exc))
-            with self._lock:  # forget the unreadable cloud, keep everything else asked for
+            cloud, T = self._staged_cloud(path, params, task, generation)
+            self.robot.T_world_base = T
+            pipeline = Pipeline(cloud, self.robot, task, pair_radius=self.pair_radius)
+            result = pipeline.run(params, progress=self._reporter(generation))
+            self._check(generation)
+        except Superseded:
+            self.robot.T_world_base = previous_base
+            raise
+        except Exception as exc:
+            self.robot.T_world_base = previous_base
+            log.warning("cannot open %s", path, exc_info=not isinstance(exc, ValueError))
+            with self._lock:  # forget the cloud, keep everything else asked for
                 if self._desired.cloud_path == path:
                     self._desired = dataclasses.replace(self._desired, cloud_path=self._cloud_path)
-            return False
+            self._staged = None
+            message = str(exc) if isinstance(exc, ValueError) else f"{type(exc).__name__}: {exc}"
+            self._fail("Cannot open the cloud", message if path.name in message else f"{path.name}: {message}")
+            return None
+        with self._lock:  # the previous cloud's base means nothing for this one
+            self._desired = dataclasses.replace(self._desired, T_world_base=None)
+        self._pipeline, self._cloud_path, self._staged = pipeline, path, None
+        self.params, self.task = params, task
+        return Published(generation=generation, cloud=cloud, cloud_path=path, result=result,
+                         T_world_base=T.copy(), task=task)
+
+    def _staged_cloud(self, path: Path, params: Params, task: TaskParams, generation: int) -> tuple[Cloud, np.ndarray]:
+        """The cloud at ``path`` and its robot base, kept across a superseded attempt so that a
+        slider moved while a cloud opens does not make it load and place the robot again."""
+        if self._staged is not None and self._staged[0] == path:
+            return self._staged[1], self._staged[2]
+        self._progress("loading", 0.0)
+        cloud = load_cloud(path, n_min=params.n_min)
         self._check(generation)
         T = base_pose_for(path)
         if T is None:
@@ -189,14 +222,10 @@ class Session:
 
             self._progress("placing the robot", 0.0)
             slds = generate_slds(cloud.points, cloud.normals, params)
-            T, _ = suggest_base(slds.centres, slds.normals, self.robot, cloud.points, self.task)
-            self._check(generation)
-        with self._lock:  # the previous cloud's base means nothing for this one
-            self._desired = dataclasses.replace(self._desired, T_world_base=None)
-        self.robot.T_world_base = T
-        self._pipeline = Pipeline(cloud, self.robot, self.task, pair_radius=self.pair_radius)
-        self._cloud_path = path
-        return True
+            T, _ = suggest_base(slds.centres, slds.normals, self.robot, cloud.points, task)
+        self._staged = (path, cloud, T)
+        self._check(generation)
+        return cloud, T
 
 
 def _merge(old: Request | None, new: Request) -> Request:

@@ -123,6 +123,20 @@ def test_the_app_computes_tunes_and_exports(server, page, tmp_path):
     assert abs(plan["params"]["tau_d"] - 0.02) < 1e-9
     assert len([k for run in plan["runs"] for k in run["sld_ids"]]) == plan["n_with_pose"]
 
+    # A broken upload: a notification names the file, without server paths, and the result stays.
+    page.locator("input[type=file]").first.set_input_files(
+        files=[{"name": "broken.ply", "mimeType": "application/octet-stream",
+                "buffer": b"ply\nformat binary_little_endian 1.0\nelement vertex 1000\n"
+                          b"property float x\nproperty float y\nproperty float z\nend_header\n" + b"\0" * 100}])
+    note = page.locator("text=Cannot open the cloud")
+    note.first.wait_for(timeout=30_000)
+    body = page.locator(".mantine-Notification-root", has_text="Cannot open the cloud").first.inner_text()
+    assert "broken.ply" in body and str(out) not in body
+    deadline = time.monotonic() + 10
+    while "Working" in page.locator("text=/Working|segments/").first.inner_text() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert segment_count(page) == after
+
     page.screenshot(path=str(tmp_path / "app.png"))
     keep = ROOT / "test-output"
     keep.mkdir(exist_ok=True)

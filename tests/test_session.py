@@ -97,7 +97,7 @@ def test_a_bad_cloud_leaves_the_previous_result_in_place(session, tmp_path):
     broken.write_bytes(PANEL.read_bytes()[:5000])
     s.submit(Request(cloud_path=broken))
     assert s.wait_idle(60)
-    assert rec.published[-1] is good and s.latest is good
+    assert rec.published[-1] is good and s.latest is good  # shown again, unchanged
     title, message = rec.notes[-1]
     assert "broken.ply" in message
     # The session still works, on the old cloud.
@@ -116,3 +116,22 @@ def test_a_new_cloud_gets_its_own_base(session):
     assert last.cloud_path == BEAMS
     assert np.linalg.norm(last.T_world_base[:3, 3] - last.cloud.points.mean(axis=0)) < 2.5
     assert last.result.poses.ok.mean() > 0.3
+
+
+def test_a_cloud_that_loads_but_cannot_be_computed_keeps_the_session_working(session, tmp_path):
+    s, rec = session
+    good = rec.published[-1]
+    points = np.vstack([good.cloud.points, [[1e6, 1e6, 1e6]]])  # one wild outlier: far too big a grid
+    odd = tmp_path / "outlier.xyz"
+    np.savetxt(odd, points)
+    n_published = len(rec.published)
+    s.submit(Request(cloud_path=odd))
+    assert s.wait_idle(60)
+    assert "outlier.xyz" in rec.notes[-1][1] and "too large a grid" in rec.notes[-1][1]
+    # The screen is told what is current again: the old result, republished.
+    assert len(rec.published) == n_published + 1 and rec.published[-1] is good
+    assert "failed" in rec.stages
+    s.submit(Request(params=dataclasses.replace(Params(), tau_d=0.12)))
+    assert s.wait_idle(60)
+    assert rec.published[-1].cloud_path == PANEL and rec.published[-1].result.params.tau_d == 0.12
+    assert len(rec.notes) == 1
