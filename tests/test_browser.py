@@ -94,6 +94,20 @@ def test_the_app_computes_tunes_and_exports(server, page, tmp_path):
     drawn = np.abs(shot.astype(int) - background).sum(axis=2) > 40
     assert drawn.mean() > 0.02, f"only {drawn.mean():.1%} of the canvas differs from the background"
 
+    # Hiding the cloud layer changes what the canvas shows; showing it again restores it.
+    cloud_box = page.locator("label", has_text="Cloud").nth(1).get_attribute("for")
+    page.locator(f'[id="{cloud_box}"]').click()
+    time.sleep(1.5)
+    hidden = np.asarray(Image.open(io.BytesIO(page.locator("canvas").first.screenshot())).convert("RGB"))
+    assert np.abs(hidden.astype(int) - shot.astype(int)).sum(axis=2).astype(bool).mean() > 0.005
+    page.locator(f'[id="{cloud_box}"]').click()
+
+    # Picking a segment fills the joint histograms with its poses.
+    seg_box = page.locator("label", has_text="Segment").first.get_attribute("for")
+    page.locator(f'[id="{seg_box}"]').click()
+    page.get_by_role("option").first.click()
+    page.locator("text=/poses of segment 1/").first.wait_for(timeout=10_000)
+
     # Move τd to its minimum: the graph thins out and the segment count changes.
     slider_id = page.locator("label", has_text="τd centres (m)").get_attribute("for")
     thumb = page.locator(f'[id="{slider_id}"] [role=slider]')
