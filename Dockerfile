@@ -1,9 +1,9 @@
 # sldseg: runs the main job on the bundled demo scene.
 FROM python:3.11-slim-bookworm
 
-# open3d needs libusb at import time; libgomp for its parallel loops.
+# open3d links libusb, GL, EGL and X11 at import time (even the CPU build), libgomp for its loops.
 RUN apt-get update \
- && apt-get install -y --no-install-recommends libusb-1.0-0 libgomp1 \
+ && apt-get install -y --no-install-recommends libusb-1.0-0 libgl1 libegl1 libx11-6 libgomp1 \
  && rm -rf /var/lib/apt/lists/*
 
 WORKDIR /opt/sldseg

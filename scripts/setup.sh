@@ -10,7 +10,13 @@ want_test=0
 
 apt_packages=()
 have_lib() { /sbin/ldconfig -p 2>/dev/null | grep -q "$1" || ldconfig -p 2>/dev/null | grep -q "$1"; }
-have_lib 'libusb-1.0.so.0' || apt_packages+=(libusb-1.0-0)   # open3d needs it at import time
+# open3d links these at import time (libusb above all; the GL/X11 ones are on most desktops
+# and on this project's machines, but not on a slim server image).
+have_lib 'libusb-1.0.so.0' || apt_packages+=(libusb-1.0-0)
+have_lib 'libGL.so.1' || apt_packages+=(libgl1)
+have_lib 'libEGL.so.1' || apt_packages+=(libegl1)
+have_lib 'libX11.so.6' || apt_packages+=(libx11-6)
+have_lib 'libgomp.so.1' || apt_packages+=(libgomp1)
 # The browser tests drive Debian's headless Chromium (never a downloaded browser).
 [ "$want_test" -eq 1 ] && [ ! -x /usr/bin/chromium ] && apt_packages+=(chromium)
 if [ "${#apt_packages[@]}" -gt 0 ]; then
