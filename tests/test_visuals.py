@@ -1,0 +1,63 @@
+"""The app's pure drawing helpers: disc orientation, colours, graph images, histograms."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from app import visuals
+from core.graphs import pair_criteria
+from core.params import Params
+from core.plan import Plan, Run, cost
+from core.segment import ISOLATED, NO_POSE
+
+
+def test_disc_rotations_turn_z_onto_each_normal():
+    rng = np.random.default_rng(0)
+    n = rng.normal(size=(200, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    n = np.vstack([n, [[0, 0, 1.0], [0, 0, -1.0]]])
+    wxyz = visuals.disc_rotations(n)
+    R = Rotation.from_quat(wxyz[:, [1, 2, 3, 0]])  # scipy is xyzw
+    assert np.allclose(R.apply([0.0, 0.0, 1.0]), n, atol=1e-9)
+
+
+def test_label_colours_are_distinct_and_neutral_for_isolated_and_unposed():
+    labels = np.array([0, 1, 2, 3, 4, ISOLATED, NO_POSE, 0])
+    c = visuals.label_colors(labels)
+    assert len({tuple(x) for x in c[:5]}) == 5
+    assert (c[0] == c[7]).all()
+    assert (c[5] == visuals.ISOLATED_RGB).all() and (c[6] == visuals.NO_POSE_RGB).all()
+    for grey in (visuals.ISOLATED_RGB, visuals.NO_POSE_RGB):  # neutral: no hue
+        assert np.ptp(grey.astype(int)) <= 10
+
+
+def test_graph_images_order_slds_by_segment_and_mark_edges():
+    # Two segments of three SLDs each, interleaved in index order, far apart.
+    centres = np.array([[0, 0, 0], [5, 0, 0], [0.05, 0, 0], [5.05, 0, 0], [0.1, 0, 0], [5.1, 0, 0]], float)
+    normals = np.tile([0, 0, 1.0], (6, 1))
+    q = np.zeros((6, 6))
+    labels = np.array([0, 1, 0, 1, 0, 1])
+    images = visuals.graph_images(pair_criteria(centres, normals, q, 0.2), Params(), labels, size=6)
+    B = images["B"][:, :, 0] == 0
+    expected = np.zeros((6, 6), bool)
+    expected[:3, :3] = expected[3:, 3:] = True  # blocks, once ordered by segment
+    np.fill_diagonal(expected, False)
+    assert np.array_equal(B, expected)
+
+
+def test_path_segments_split_blasting_from_linking():
+    centres = np.c_[np.arange(5.0), np.zeros(5), np.zeros(5)]
+    runs = (Run(0, np.array([0, 1, 2])), Run(ISOLATED, np.array([4])), Run(1, np.array([3])))
+    m = cost(runs, centres, np.zeros((5, 6)))
+    blast, link = visuals.path_segments(Plan(runs=runs, baseline=np.arange(5), before=m, after=m), centres)
+    assert blast.shape == (2, 2, 3) and link.shape == (2, 2, 3)
+    assert np.allclose(link[:, :, 0], [[2, 4], [4, 3]])
+
+
+def test_joint_histograms_count_every_pose_once_per_joint():
+    q = np.radians(np.array([[10, -170, 179, 0, 0, 0], [12, 190, -181, 0, 0, 0]], float))
+    counts, edges = visuals.joint_histograms(q, bins=36)
+    assert counts.shape == (6, 36) and (counts.sum(axis=1) == 2).all()
+    # Angles are wrapped into [-180°, 180°): 190° is -170° and -181° is 179°.
+    assert counts[1, 1] == 2 and counts[2, 35] == 2 and counts[0, 19] == 2
