@@ -1,9 +1,9 @@
 """A first guess at where the robot's base stands relative to a cloud.
 
-Real clouds are not in the robot's frame. Until the user places the robot, a few upright
-base poses around the SLDs' centroid are tried (in front of the mean normal, below, above and
-to the four sides and below them, at two distances), each on a fixed subsample of the SLDs, and the one that
-gives the most valid poses wins.
+Real clouds are not in the robot's frame. Until the user places the robot, upright base
+poses around the SLDs' centroid are tried (in front of the mean normal, below, above, to the
+four sides and below those, at three distances), each on a fixed subsample of the SLDs, and
+the one that gives the most valid poses wins.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ DIRECTIONS = np.vstack([[[0, 0, -1], [0, 0, 1]], _SIDES,
                         (_SIDES - [0, 0, 1]) / math.sqrt(2.0)])  # and the sides seen from below
 
 
-def candidate_bases(centres: np.ndarray, normals: np.ndarray, distances=(0.8, 1.1),
+def candidate_bases(centres: np.ndarray, normals: np.ndarray, distances=(0.7, 1.0, 1.3),
                     shoulder_height: float = 0.5) -> list[np.ndarray]:
     """Upright T_world_base (4, 4) poses around (m, 3) SLD centres, each facing the centroid.
 
