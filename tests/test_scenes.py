@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from core.environment import Environment
@@ -93,24 +94,30 @@ def test_scene_arrays_and_labels(scene):
 
 def test_work_envelope_holds_maintained_surface_within_reach(scene):
     rng = np.random.default_rng(0)
-    pts = _sample(scene, rng, 100_000)
+    pts, tri = _sample(scene, rng, 100_000, with_triangles=True)
     inside = scene.envelope.contains(pts)
     assert scene.envelope.radius == REACH <= 1.6
-    shoulder = scene.T_world_base @ [0, 0, 0.675, 1]
-    assert np.allclose(scene.envelope.centre, shoulder[:3])
-    area = scene.areas.sum() * inside.mean()
-    assert area > 0.5  # m²
+    # The ball is centred on joint 1's axis at joint 2's height, from the robot model.
+    robot = Robot.default(scene.T_world_base)
+    pin.forwardKinematics(robot.model, robot.data, robot.home)
+    a2 = robot.T_world_base @ np.r_[robot.data.oMi[2].translation, 1.0]
+    base = scene.T_world_base[:3, 3]
+    assert np.allclose(scene.envelope.centre[:2], base[:2]) and abs(scene.envelope.centre[2] - a2[2]) < 1e-3
+    maintained_area = scene.areas.sum() * np.mean(inside & scene.maintain[tri])
+    assert maintained_area > 0.5  # m² of surface to blast within the envelope
 
 
-def _sample(scene, rng, n):
-    """n points uniform over the mesh surface (area-weighted triangles, uniform barycentrics)."""
+def _sample(scene, rng, n, with_triangles=False):
+    """n points uniform over the mesh surface (area-weighted triangles, uniform barycentrics),
+    and the triangle of each if asked."""
     a = scene.areas
     tri = rng.choice(len(a), n, p=a / a.sum())
     u, v = rng.random((2, n))
     flip = u + v > 1
     u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
     p0, p1, p2 = (scene.vertices[scene.triangles[tri, k]] for k in range(3))
-    return p0 + u[:, None] * (p1 - p0) + v[:, None] * (p2 - p0)
+    pts = p0 + u[:, None] * (p1 - p0) + v[:, None] * (p2 - p0)
+    return (pts, tri) if with_triangles else pts
 
 
 def test_viewpoints_are_within_limits_and_clear_of_the_structure(scene):
