@@ -25,7 +25,6 @@ from app.robot_view import load_display_urdf
 from app.session import Published, Request, Session
 from app.uploads import UploadError, list_clouds, store_upload
 from core.export import PlanContext, plan_document, write_plan
-from core.graphs import combined_edges
 from core.params import Params
 from core.pipeline import robot_description
 from core.poses import STATUS_NAMES
@@ -316,7 +315,7 @@ class App:
                 batched_scales=np.full(len(r.slds), r.slds.radius, dtype=np.float32),
                 batched_colors=visuals.label_colors(r.labels), side="double", visible=self.show_discs.value)
             layers["discs"].on_click(self._on_disc_click)
-        i, j = combined_edges(r.criteria, r.params)
+        i, j = r.edges
         layers["graph"] = scene.add_line_segments("/graph", visuals.edge_segments(r.slds.centres, i, j),
                                                   visuals.EDGE_RGB, thickness=0.002, visible=self.show_edges.value)
         blast, link = visuals.path_segments(r.plan, r.slds.centres)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 
@@ -10,6 +9,7 @@ from core.graphs import PairCriteria, edge_masks
 from core.params import GRAPH_NAMES, Params
 from core.plan import Metrics, Plan
 from core.segment import ISOLATED, NO_POSE
+from core.sld_io import disc_mesh
 
 ISOLATED_RGB = np.array([215, 215, 215], dtype=np.uint8)
 NO_POSE_RGB = np.array([95, 95, 105], dtype=np.uint8)
@@ -66,10 +66,7 @@ def disc_rotations(normals: np.ndarray) -> np.ndarray:
 
 def unit_disc(segments: int = 20) -> tuple[np.ndarray, np.ndarray]:
     """Vertices (segments+1, 3) and faces (segments, 3) of a unit disc in the z = 0 plane."""
-    a = np.linspace(0.0, 2.0 * math.pi, segments, endpoint=False)
-    vertices = np.vstack([[0.0, 0.0, 0.0], np.c_[np.cos(a), np.sin(a), np.zeros(segments)]])
-    k = np.arange(segments)
-    faces = np.c_[np.zeros(segments, dtype=int), 1 + k, 1 + (k + 1) % segments]
+    vertices, faces = disc_mesh(np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]), 1.0, segments)
     return vertices.astype(np.float32), faces.astype(np.uint32)
 
 

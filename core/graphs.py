@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
+from scipy.sparse import coo_matrix, csr_matrix
 from scipy.spatial import cKDTree
 
 from core.params import GRAPH_NAMES, Params
@@ -108,6 +109,12 @@ def _all_joints_within(dq, tau_q):
                 break
         out[k] = ok
     return out
+
+
+def adjacency(n: int, i: np.ndarray, j: np.ndarray) -> csr_matrix:
+    """Symmetric (n, n) CSR adjacency of the undirected edges (i, j), each (k,) int."""
+    g = coo_matrix((np.ones(len(i), dtype=np.int8), (i, j)), shape=(n, n)).tocsr()
+    return (g + g.T).tocsr()
 
 
 def dense_graphs(centres: np.ndarray, normals: np.ndarray, q: np.ndarray, params: Params,

@@ -41,6 +41,8 @@ class Result:
     slds: SLDs
     poses: Poses
     criteria: PairCriteria
+    edges: tuple[np.ndarray, np.ndarray]
+    """The combined graph B: (k,) arrays i < j of its edges."""
     labels: np.ndarray
     """(m,) segment labels: 0.. by size, ISOLATED (-1), NO_POSE (-2)."""
     plan: Plan
@@ -125,7 +127,7 @@ class Pipeline:
         plan = plan_blasting(slds.centres, poses.q, labels, params.radius, self.plan_params, edges=(i, j))
         seconds["plan"] = time.perf_counter() - t
         report("done", 1.0)
-        result = Result(params=params, slds=slds, poses=poses, criteria=criteria, labels=labels,
+        result = Result(params=params, slds=slds, poses=poses, criteria=criteria, edges=(i, j), labels=labels,
                         plan=plan, seconds=seconds)
         self._result = (result_key, result)
         return result

@@ -16,7 +16,7 @@ import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
-from core.graphs import joint_differences
+from core.graphs import adjacency, joint_differences
 from core.segment import ISOLATED
 
 
@@ -151,7 +151,7 @@ def plan_blasting(centres: np.ndarray, q: np.ndarray, labels: np.ndarray, radius
     runs = [Run(int(s), shortest_boustrophedon(centres, np.flatnonzero(labels == s), spacings))
             for s in range(int(labels.max(initial=-1)) + 1)]
     if edges is not None:
-        graph = _csr(len(labels), *edges)
+        graph = adjacency(len(labels), *edges)
         runs = [Run(r.segment, follow_graph(r.sld_ids, centres, graph.indptr, graph.indices)) for r in runs]
     runs += [Run(ISOLATED, np.array([k])) for k in np.flatnonzero(labels == ISOLATED)]
     ordered = link_runs(runs, q, continuous)
@@ -208,13 +208,6 @@ def _walk(order, rank, centres, indptr, indices):
         seen[best] = True
         out[step] = order[best]
     return out
-
-
-def _csr(n: int, i: np.ndarray, j: np.ndarray):
-    from scipy.sparse import coo_matrix
-
-    g = coo_matrix((np.ones(len(i), dtype=np.int8), (i, j)), shape=(n, n)).tocsr()
-    return (g + g.T).tocsr()
 
 
 def split_at_gaps(runs: tuple[Run, ...], n: int, i: np.ndarray, j: np.ndarray) -> tuple[Run, ...]:

@@ -26,11 +26,11 @@ from enum import IntEnum
 import numba
 import numpy as np
 import pinocchio as pin
-from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from core.environment import Environment
+from core.graphs import adjacency
 from core.ik import IKParams, aim_seed_joint1, solve_aim
 from core.robot import Robot
 from core.task import TaskParams
@@ -371,8 +371,7 @@ def _solve_order(centres: np.ndarray, base_pos: np.ndarray, radius: float
     tree = cKDTree(centres)
     pairs = tree.query_pairs(radius, output_type="ndarray")
     m = len(centres)
-    g = csr_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(m, m))
-    g = g + g.T
+    g = adjacency(m, pairs[:, 0], pairs[:, 1])
     n_comp, labels = connected_components(g, directed=False)
     d_base = np.linalg.norm(centres - base_pos, axis=1)
     # Each component's root is its SLD nearest the base (lowest index on ties); components

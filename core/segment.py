@@ -7,10 +7,9 @@ components of the combined graph B, so scipy's ``connected_components`` does it.
 from __future__ import annotations
 
 import numpy as np
-from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from core.graphs import combined_edges, pair_criteria
+from core.graphs import adjacency, combined_edges, pair_criteria
 from core.params import Params
 
 #: Label of an SLD with a pose but no edge in B: blasted on its own, as the paper does.
@@ -25,8 +24,7 @@ def cluster(n: int, i: np.ndarray, j: np.ndarray, posed: np.ndarray | None = Non
     Segments are numbered 0, 1, ... by size, largest first (ties: lowest SLD index first);
     SLDs without an edge get ISOLATED, and SLDs where ``posed`` (n,) is False get NO_POSE.
     """
-    graph = coo_matrix((np.ones(len(i), dtype=np.int8), (i, j)), shape=(n, n)).tocsr()
-    _, component = connected_components(graph, directed=False)
+    _, component = connected_components(adjacency(n, i, j), directed=False)
     size = np.bincount(component)
     first = np.full(len(size), n, dtype=np.int64)
     np.minimum.at(first, component, np.arange(n))
