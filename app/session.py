@@ -22,8 +22,10 @@ import numpy as np
 from sldseg.core.clouds.cloud import Cloud, load_cloud
 from sldseg.core.params import Params
 from sldseg.core.pipeline import Pipeline, Result
+from sldseg.core.robot.environment import Environment
 from sldseg.core.robot.model import Robot
 from sldseg.core.robot.placement import suggest_base
+from sldseg.core.robot.poses import SolverParams
 from sldseg.core.robot.task import TaskParams
 
 log = logging.getLogger(__name__)
@@ -41,6 +43,8 @@ class Request:
     params: Params | None = None
     task: TaskParams | None = None
     T_world_base: np.ndarray | None = None
+    scale: float | None = None
+    """Multiplies the file's coordinates (0.001 for millimetres): a new scale opens the cloud again."""
 
 
 @dataclass(frozen=True)
@@ -92,12 +96,16 @@ class Session:
         self._done_generation = 0
         # Everything the user asked for so far, merged: the worker always computes all of it,
         # so a superseded job loses nothing the user set.
-        self._desired = Request(params=params, task=task)
+        self._desired = Request(params=params, task=task, scale=1.0)
         self._busy = False
         self._pipeline: Pipeline | None = None
         self._cloud_path: Path | None = None
-        self._staged: tuple[Path, Cloud, np.ndarray] | None = None
+        self._staged: _Staged | None = None
+        self.scale = 1.0
+        """Coordinates as loaded times this (0.001 for a file in millimetres)."""
         self.latest: Published | None = None
+        self.running: Request | None = None
+        """What the worker is computing (everything asked for up to its start), or was last."""
         self._worker = threading.Thread(target=self._run_forever, name="sldseg-session", daemon=True)
         self._worker.start()
 
@@ -126,6 +134,7 @@ class Session:
             with self._lock:
                 self._lock.wait_for(lambda: self._generation != self._done_generation)
                 request, generation = self._desired, self._generation
+                self.running = request
                 self._busy = True
             try:
                 published = self._run(request, generation)
@@ -184,10 +193,14 @@ class Session:
     def _run(self, request: Request, generation: int) -> Published | None:
         params = request.params or self.params
         task = request.task or self.task
-        if request.cloud_path is not None and request.cloud_path != self._cloud_path:
-            return self._run_new_cloud(request.cloud_path, params, task, generation)
-        if self._pipeline is None:
+        scale = request.scale or self.scale
+        path = request.cloud_path or self._cloud_path
+        if path is None:
             return None
+        if path != self._cloud_path or scale != self.scale:
+            return self._run_new_cloud(path, scale, params, task, generation)
+        if resample_needed(self._pipeline.cloud, params):  # a mesh sampled for another μ or n_min
+            return self._run_new_cloud(path, scale, params, task, generation, base=self.robot.T_world_base.copy())
         if request.T_world_base is not None:
             self._pipeline.set_base(request.T_world_base)
         self._pipeline.set_task(task)
@@ -197,14 +210,18 @@ class Session:
         return Published(generation=generation, cloud=self._pipeline.cloud, cloud_path=self._cloud_path,
                          result=result, T_world_base=self.robot.T_world_base.copy(), task=task)
 
-    def _run_new_cloud(self, path: Path, params: Params, task: TaskParams, generation: int) -> Published | None:
-        """Open a cloud, place the robot and compute; the old cloud stays current until this
+    def _run_new_cloud(self, path: Path, scale: float, params: Params, task: TaskParams, generation: int,
+                       base: np.ndarray | None = None) -> Published | None:
+        """Open a cloud (or the current one at another scale, or re-sampled), place the robot
+        unless ``base`` (4, 4) is given, and compute; the old cloud stays current until this
         succeeds, and comes back if anything fails."""
         previous_base = self.robot.T_world_base.copy()
+        is_new = path != self._cloud_path
         try:
-            cloud, T = self._staged_cloud(path, params, task, generation)
-            self.robot.T_world_base = T
-            pipeline = Pipeline(cloud, self.robot, task, pair_radius=self.pair_radius)
+            staged = self._staged_cloud(path, scale, params, task, generation, base)
+            self.robot.T_world_base = staged.T_world_base
+            pipeline = Pipeline(staged.cloud, self.robot, task, pair_radius=self.pair_radius,
+                                environment=staged.environment)
             result = pipeline.run(params, progress=self._reporter(generation), optimise=False)
             self._check(generation)
         except Superseded:
@@ -213,42 +230,75 @@ class Session:
         except Exception as exc:
             self.robot.T_world_base = previous_base
             log.warning("cannot open %s", path, exc_info=not isinstance(exc, ValueError))
-            with self._lock:  # forget the cloud, keep everything else asked for
-                if self._desired.cloud_path == path:
-                    self._desired = dataclasses.replace(self._desired, cloud_path=self._cloud_path)
+            with self._lock:  # forget the cloud and its scale, keep everything else asked for
+                if self._desired.cloud_path == path and self._desired.scale == scale:
+                    self._desired = dataclasses.replace(self._desired, cloud_path=self._cloud_path, scale=self.scale)
             self._staged = None
             message = str(exc) if isinstance(exc, ValueError) else f"{type(exc).__name__}: {exc}"
             self._fail("Cannot open the cloud", message if path.name in message else f"{path.name}: {message}")
-            self._unusable(path)
+            if is_new:  # a file that opened before stays, whatever a new scale made of it
+                self._unusable(path)
             return None
-        with self._lock:  # the previous cloud's base means nothing for this one
-            self._desired = dataclasses.replace(self._desired, T_world_base=None)
+        if base is None:
+            with self._lock:  # the previous cloud's base means nothing for this one
+                self._desired = dataclasses.replace(self._desired, T_world_base=None)
         self._pipeline, self._cloud_path, self._staged = pipeline, path, None
-        self.params, self.task = params, task
-        return Published(generation=generation, cloud=cloud, cloud_path=path, result=result,
-                         T_world_base=T.copy(), task=task)
+        self.params, self.task, self.scale = params, task, scale
+        return Published(generation=generation, cloud=staged.cloud, cloud_path=path, result=result,
+                         T_world_base=staged.T_world_base.copy(), task=task)
 
-    def _staged_cloud(self, path: Path, params: Params, task: TaskParams, generation: int) -> tuple[Cloud, np.ndarray]:
-        """The cloud at ``path`` and its robot base, kept across a superseded attempt so that a
-        slider moved while a cloud opens does not make it load and place the robot again."""
-        if self._staged is not None and self._staged[0] == path:
-            return self._staged[1], self._staged[2]
-        self._progress("loading", 0.0)
-        cloud = load_cloud(path, n_min=params.n_min, radius=params.radius)
+    def _staged_cloud(self, path: Path, scale: float, params: Params, task: TaskParams, generation: int,
+                      base: np.ndarray | None) -> _Staged:
+        """The cloud at ``path`` times ``scale``, its collision model and its robot base. What is
+        done is kept across a superseded attempt, so that a slider moved while a cloud opens does
+        not make it load the file or place the robot again."""
+        staged = self._staged
+        if staged is None or (staged.path, staged.scale) != (path, scale) or resample_needed(staged.cloud, params):
+            self._progress("loading", 0.0)
+            cloud = load_cloud(path, n_min=params.n_min, radius=params.radius, scale=scale)
+            staged = self._staged = _Staged(path, scale, cloud)
         self._check(generation)
-        T = base_pose_for(path)
-        if T is None:
+        report = self._reporter(generation)
+        if staged.environment is None:
+            # Built to the end even when superseded (a newer request needs it just the same);
+            # the KD-tree, most of the time, lets the GIL go, so requests keep arriving.
+            report("collision model", 0.0)
+            staged.environment = Environment(staged.cloud.points, SolverParams().octree_resolution,
+                                             progress=lambda f: self._progress("collision model", f))
+            self._check(generation)
+        if base is not None:
+            staged.T_world_base = base
+        elif staged.T_world_base is None:
+            staged.T_world_base = base_pose_for(path) if scale == 1.0 else None
+        if staged.T_world_base is None:
             from sldseg.core.clouds.sld import generate_slds
 
-            self._progress("placing the robot", 0.0)
-            slds = generate_slds(cloud.points, cloud.normals, params)
-            report = self._reporter(generation)
-            T, _ = suggest_base(slds.centres, slds.normals, self.robot, cloud.points, task,
-                                normals_known=cloud.normals is not None, link_radius=2.0 * params.radius,
-                                progress=lambda f: report("placing the robot", f))
-        self._staged = (path, cloud, T)
+            cloud = staged.cloud
+            report("placing the robot", 0.0)
+            slds = generate_slds(cloud.points, cloud.normals, params,
+                                 progress=lambda f: report("placing the robot", 0.5 * f))
+            staged.T_world_base, _ = suggest_base(
+                slds.centres, slds.normals, self.robot, staged.environment, task,
+                normals_known=cloud.normals is not None, link_radius=2.0 * params.radius,
+                progress=lambda f: report("placing the robot", 0.5 + 0.5 * f))
         self._check(generation)
-        return cloud, T
+        return staged
+
+
+@dataclass
+class _Staged:
+    """A cloud being opened, and what has been built for it so far."""
+
+    path: Path
+    scale: float
+    cloud: Cloud
+    environment: Environment | None = None
+    T_world_base: np.ndarray | None = None
+
+
+def resample_needed(cloud: Cloud, params: Params) -> bool:
+    """Whether ``cloud`` is a mesh sampled for another μ or n_min than ``params``'."""
+    return cloud.sampled_for is not None and cloud.sampled_for != (params.n_min, params.radius)
 
 
 def _merge(old: Request | None, new: Request) -> Request:

@@ -29,6 +29,7 @@ from sldseg.core.clouds.orient import orient_towards
 from sldseg.core.clouds.sld import SLDs, generate_slds
 from sldseg.core.params import Params
 from sldseg.core.plans.plan import Plan, PlanParams, plan_blasting
+from sldseg.core.robot.environment import Environment
 from sldseg.core.robot.model import Robot
 from sldseg.core.robot.poses import Poses, SolverParams, select_poses
 from sldseg.core.robot.task import TaskParams
@@ -73,10 +74,12 @@ class Pipeline:
 
     def __init__(self, cloud: Cloud, robot: Robot, task: TaskParams = TaskParams(),
                  solver: SolverParams = SolverParams(), plan_params: PlanParams = PlanParams(),
-                 pair_radius: float = 0.0) -> None:
+                 pair_radius: float = 0.0, environment: Environment | None = None) -> None:
         """``pair_radius`` (m): candidate pairs are kept up to max(τd, pair_radius), so that
-        raising τd up to it needs no new KD-tree query."""
+        raising τd up to it needs no new KD-tree query. ``environment``: the cloud's collision
+        model if the caller has one (it is built from the cloud at the first pose stage otherwise)."""
         self.cloud = cloud
+        self.environment = environment
         self.robot = robot
         self.task = task
         self.solver = solver
@@ -111,7 +114,8 @@ class Pipeline:
         if self._slds is None or self._slds[0] != slds_key:
             report("slds", 0.0)
             t = time.perf_counter()
-            self._slds = (slds_key, generate_slds(self.cloud.points, self.cloud.normals, params))
+            self._slds = (slds_key, generate_slds(self.cloud.points, self.cloud.normals, params,
+                                                  progress=lambda f: report("slds", f)))
             seconds["slds"] = time.perf_counter() - t
 
         poses_key = (slds_key, self.robot.T_world_base.tobytes(), self.task, self.solver)
@@ -121,7 +125,9 @@ class Pipeline:
             slds = self._slds[1]
             if self.cloud.normals is None:  # no known side: face the robot
                 slds = facing_base(slds, self.robot.T_world_base[:3, 3])
-            self._poses = (poses_key, slds, select_poses(slds, self.robot, self.cloud.points, self.task, self.solver,
+            if self.environment is None:
+                self.environment = Environment(self.cloud.points, self.solver.octree_resolution)
+            self._poses = (poses_key, slds, select_poses(slds, self.robot, self.environment, self.task, self.solver,
                                                         progress=lambda f: report("poses", f)))
             seconds["poses"] = time.perf_counter() - t
         slds, poses = self._poses[1], self._poses[2]

@@ -155,3 +155,80 @@ def test_a_cloud_that_loads_but_cannot_be_computed_keeps_the_session_working(ses
     assert s.wait_idle(60)
     assert rec.published[-1].cloud_path == PANEL and rec.published[-1].result.params.tau_d == 0.12
     assert len(rec.notes) == 1
+
+
+def test_a_mesh_is_sampled_again_when_mu_changes_and_keeps_its_base(tmp_path):
+    from tests.test_cloud_hostile import box_mesh, write_stl
+
+    verts, tris = box_mesh()
+    plate = write_stl(tmp_path / "plate.stl", verts + [1.0, 0.0, 0.5], tris)
+    rec = Recorder()
+    s = Session(rec.publish, rec.notify, rec.progress)
+    s.submit(Request(cloud_path=plate))
+    assert s.wait_idle(180)
+    first = rec.published[-1]
+    assert first.cloud.sampled_for == (8, 0.04)
+    s.submit(Request(params=dataclasses.replace(Params(), radius=0.02)))
+    assert s.wait_idle(180)
+    finer = rec.published[-1]
+    assert finer.cloud.sampled_for == (8, 0.02) and finer.result.params.radius == 0.02
+    # Sampled for μ: a quarter of the disc area needs four times the points.
+    assert 3.5 < len(finer.cloud) / len(first.cloud) < 4.5
+    assert np.array_equal(finer.T_world_base, first.T_world_base)  # the robot stays where it was
+    s.submit(Request(params=dataclasses.replace(Params(), radius=0.02, tau_d=0.1)))
+    assert s.wait_idle(60)
+    assert rec.published[-1].cloud is finer.cloud  # a τ change reuses the sampled cloud
+
+
+def test_a_scale_change_opens_the_cloud_again_in_metres(tmp_path):
+    from sldseg.core.clouds.cloud import load_cloud
+
+    metres = load_cloud(PANEL)
+    in_mm = tmp_path / "panel_mm.npy"
+    np.save(in_mm, np.c_[metres.points * 1000.0, metres.normals])
+    rec = Recorder()
+    s = Session(rec.publish, rec.notify, rec.progress)
+    s.submit(Request(cloud_path=in_mm))
+    assert s.wait_idle(180)
+    raw = rec.published[-1] if rec.published else None
+    s.submit(Request(scale=0.001))
+    assert s.wait_idle(180)
+    scaled = rec.published[-1]
+    assert scaled is not raw and s.scale == 0.001
+    np.testing.assert_allclose(scaled.cloud.points, metres.points, rtol=0, atol=1e-12)
+    reference = Session(rec.publish, rec.notify)
+    reference.submit(Request(cloud_path=PANEL))
+    assert reference.wait_idle(180)
+    assert len(scaled.result.slds) == len(reference.latest.result.slds)
+    # A scale that makes the file unusable leaves it open at the last good one, and in the list.
+    failed = Recorder()
+    s._notify, s._unusable = failed.notify, lambda path: failed.notes.append(("unusable", str(path)))
+    s.submit(Request(scale=1e30))  # coordinates of 10^27 m cannot be voxelised
+    assert s.wait_idle(60)
+    assert s.latest.cloud is scaled.cloud and s.scale == 0.001 and in_mm.exists()
+    assert [title for title, _ in failed.notes] == ["Cannot open the cloud"]
+
+
+def test_slds_report_progress_in_blocks_and_give_the_same_discs():
+    from sldseg.core.clouds import sld
+
+    rng = np.random.default_rng(3)
+    points = np.c_[rng.uniform(0, 4, 600_000), rng.uniform(0, 2, 600_000), rng.normal(0, 0.001, 600_000)]
+    fractions = []
+    with_progress = sld.generate_slds(points, params=Params(), progress=fractions.append)
+    plain = sld.generate_slds(points, params=Params())
+    assert np.array_equal(with_progress.centres, plain.centres)
+    assert np.array_equal(with_progress.point_labels, plain.point_labels)
+    # After the voxel grid, then once per block of points: 600k points are three blocks.
+    assert len(fractions) == 1 + int(np.ceil(600_000 / sld._PROGRESS_POINTS))
+    assert fractions == sorted(fractions) and fractions[-1] == 1.0
+
+    class Stop(Exception):
+        pass
+
+    def stop_after_grid(fraction):
+        if fraction > 0.2:
+            raise Stop
+
+    with pytest.raises(Stop):
+        sld.generate_slds(points, params=Params(), progress=stop_after_grid)

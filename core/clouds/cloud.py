@@ -92,6 +92,9 @@ class Cloud:
     """Rows dropped because their coordinates were NaN or infinite."""
     normals_from: str | None = None
     """Where the normals came from: ``"file"``, ``"faces"`` (mesh winding) or None."""
+    sampled_for: tuple[int, float] | None = None
+    """(n_min, μ m) a mesh's surface was sampled for, or None when the points are the file's:
+    a smaller μ or a larger n_min needs the file loaded again."""
 
     def __len__(self) -> int:
         return len(self.points)
@@ -160,12 +163,12 @@ def _finish(path, fmt, points, normals, faces, n_min, radius, scale) -> Cloud:
     return _frozen_cloud(path, fmt, points, normals, n_dropped, normals_from)
 
 
-def _frozen_cloud(path, fmt, points, normals, n_dropped, normals_from) -> Cloud:
+def _frozen_cloud(path, fmt, points, normals, n_dropped, normals_from, sampled_for=None) -> Cloud:
     points = np.ascontiguousarray(points)
     points.setflags(write=False)
     if normals is not None:
         normals.setflags(write=False)
-    return Cloud(points, normals, path, fmt, n_dropped, normals_from)
+    return Cloud(points, normals, path, fmt, n_dropped, normals_from, sampled_for)
 
 
 def _clean_normals(path, normals: np.ndarray) -> np.ndarray | None:
@@ -260,7 +263,7 @@ def _sampled_cloud(path, fmt, points, normals, faces, n_min, radius) -> Cloud:
              path, radius, len(sampled), len(faces), total)
     if len(sampled) < n_min:
         raise CloudError(f"{path}: too few points, {len(sampled)} sampled on the mesh but at least {n_min} needed")
-    return _frozen_cloud(path, fmt, sampled, unit[tri], int((~finite).sum()), "faces")
+    return _frozen_cloud(path, fmt, sampled, unit[tri], int((~finite).sum()), "faces", (int(n_min), float(radius)))
 
 
 def _vertex_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:

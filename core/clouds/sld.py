@@ -14,6 +14,7 @@ and the voxel tries another seed, up to ``Params.seed_attempts`` times.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numba
@@ -22,6 +23,9 @@ import numpy as np
 from sldseg.core.clouds.orient import orient_consistently
 from sldseg.core.clouds.voxels import VoxelGridError, block_voxels, build_voxel_grid
 from sldseg.core.params import Params
+
+#: Points per block of the greedy loop between progress reports.
+_PROGRESS_POINTS = 250_000
 
 #: Reasons a point group gave no SLD, as stored in ``SLDs.rejected_reasons``.
 REJECT_TOO_FEW = 1
@@ -76,31 +80,32 @@ class SLDs:
         return int(np.count_nonzero(self.rejected_reasons == REJECT_TOO_FEW))
 
 
-def generate_slds(points: np.ndarray, normals: np.ndarray | None = None, params: Params = Params()) -> SLDs:
+def generate_slds(points: np.ndarray, normals: np.ndarray | None = None, params: Params = Params(),
+                  progress: Callable[[float], None] | None = None) -> SLDs:
     """SLDs of a cloud.
 
     points: (n, 3) float64 positions (m). normals: optional (n, 3) point normals (mesh or
     sensor-facing) used only to choose each disc normal's sign; without them the signs are
     made consistent across the surface (see ``sldseg.core.clouds.orient``). Same input and seed give the
-    same SLDs.
+    same SLDs. ``progress(fraction)`` is called after the voxel grid is built and then after
+    every block of about ``_PROGRESS_POINTS`` points (tenths of a second on one core), so an
+    exception it raises stops the work quickly.
     """
+    report = progress or (lambda fraction: None)
     pts = _as_points(points)
     nrm = _as_normals(normals, len(pts))
     try:
         grid = build_voxel_grid(pts, params.voxel_size)
     except VoxelGridError as e:
         raise SLDError(f"the coordinates cannot be voxelised at μ = {params.radius:.4g} m: {e}") from None
+    report(0.2)
     sorted_pts = np.ascontiguousarray(pts[grid.order])
     sorted_nrm = np.ascontiguousarray(nrm[grid.order]) if nrm is not None else np.zeros((0, 3))
     rng = np.random.default_rng(params.seed)
     draws = rng.random((grid.n_voxels, params.seed_attempts))
 
     (centres, disc_normals, n_points, eigenvalues, labels_sorted, seeds_sorted, disc_voxel,
-     rejected_sorted, rejected_reasons) = _sld_kernel(
-        sorted_pts, sorted_nrm, grid.starts, grid.keys, grid.strides, draws,
-        float(params.radius), float(params.registration_tolerance), int(params.n_min),
-        float(params.min_planarity),
-    )
+     rejected_sorted, rejected_reasons) = _greedy_discs(sorted_pts, sorted_nrm, grid, draws, params, report)
     if nrm is None and len(centres):
         disc_normals = orient_consistently(centres, disc_normals, link_radius=2.0 * params.radius)
 
@@ -141,33 +146,40 @@ def _as_normals(normals: np.ndarray | None, n: int) -> np.ndarray | None:
     return np.where(np.isfinite(nrm), nrm, 0.0)
 
 
+def _greedy_discs(pts, nrm, grid, draws, params: Params, report: Callable[[float], None]):
+    """Run the greedy kernel over the voxels in blocks of about ``_PROGRESS_POINTS`` points,
+    reporting progress (0.2 to 1) between blocks; the result is that of one pass."""
+    n, n_vox, attempts = len(pts), grid.n_voxels, draws.shape[1]
+    out = (np.full(n, -1, dtype=np.int64), np.zeros(n, dtype=np.bool_),  # labels, tried
+           np.empty((n_vox, 3)), np.empty((n_vox, 3)), np.empty(n_vox, dtype=np.int64),  # centres, normals, n
+           np.empty((n_vox, 3)), np.empty(n_vox, dtype=np.int64), np.empty(n_vox, dtype=np.int64),  # λ, seed, voxel
+           np.empty(n_vox * attempts, dtype=np.int64), np.empty(n_vox * attempts, dtype=np.int8))  # rejects
+    bounds = np.unique(np.searchsorted(grid.starts, np.arange(0, n, _PROGRESS_POINTS)[1:]))
+    m = r = 0
+    for v0, v1 in zip([0, *bounds.tolist()], [*bounds.tolist(), n_vox]):
+        m, r = _sld_kernel(pts, nrm, grid.starts, grid.keys, grid.strides, draws, float(params.radius),
+                           float(params.registration_tolerance), int(params.n_min), float(params.min_planarity),
+                           v0, v1, m, r, *out)
+        report(0.2 + 0.8 * v1 / n_vox)
+    labels, _, centres, normals, n_points, eigenvalues, seeds, disc_voxel, rejected, reasons = out
+    return (centres[:m].copy(), normals[:m].copy(), n_points[:m].copy(), eigenvalues[:m].copy(),
+            labels, seeds[:m].copy(), disc_voxel[:m].copy(), rejected[:r].copy(), reasons[:r].copy())
+
+
 @numba.njit(cache=True)
-def _sld_kernel(pts, nrm, starts, voxel_keys, strides, draws, mu, plane_tol, n_min, min_planarity):
-    """The greedy loop over voxels, on points sorted by voxel. See ``generate_slds``."""
+def _sld_kernel(pts, nrm, starts, voxel_keys, strides, draws, mu, plane_tol, n_min, min_planarity, v0, v1, m, r,
+                labels, tried, centres, normals, n_points, eigenvalues, seeds, disc_voxel, rejected, reasons):
+    """The greedy loop over voxels v0..v1-1, on points sorted by voxel, continuing from ``m``
+    discs and ``r`` rejected seeds in the output arrays; returns the new (m, r). See ``generate_slds``."""
     n = pts.shape[0]
-    n_vox = voxel_keys.shape[0]
     attempts = draws.shape[1]
     has_normals = nrm.shape[0] == n
     mu2 = mu * mu
-
-    labels = np.full(n, -1, dtype=np.int64)
-    tried = np.zeros(n, dtype=np.bool_)
     group = np.empty(256, dtype=np.int64)
     block = np.empty(27, dtype=np.int64)
-
-    centres = np.empty((n_vox, 3))
-    normals = np.empty((n_vox, 3))
-    n_points = np.empty(n_vox, dtype=np.int64)
-    eigenvalues = np.empty((n_vox, 3))
-    seeds = np.empty(n_vox, dtype=np.int64)
-    disc_voxel = np.empty(n_vox, dtype=np.int64)
-    rejected = np.empty(n_vox * attempts, dtype=np.int64)
-    reasons = np.empty(n_vox * attempts, dtype=np.int8)
-    m = 0
-    r = 0
     cov = np.empty((3, 3))
 
-    for v in range(n_vox):
+    for v in range(v0, v1):
         for attempt in range(attempts):
             free = 0
             for i in range(starts[v], starts[v + 1]):
@@ -287,6 +299,4 @@ def _sld_kernel(pts, nrm, starts, voxel_keys, strides, draws, mu, plane_tol, n_m
             disc_voxel[m] = v
             m += 1
             break
-
-    return (centres[:m].copy(), normals[:m].copy(), n_points[:m].copy(), eigenvalues[:m].copy(),
-            labels, seeds[:m].copy(), disc_voxel[:m].copy(), rejected[:r].copy(), reasons[:r].copy())
+    return m, r

@@ -8,6 +8,7 @@ set, it needs boxes or triangles); the KD-tree answers the cheap, batched questi
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import coal
 import numpy as np
@@ -26,7 +27,10 @@ class Environment:
     measured against the octree are conservative by up to resolution * sqrt(3) / 2.
     """
 
-    def __init__(self, points: np.ndarray, resolution: float = 0.02) -> None:
+    def __init__(self, points: np.ndarray, resolution: float = 0.02,
+                 progress: Callable[[float], None] | None = None) -> None:
+        """``progress(fraction)`` is called between building the KD-tree and the octree (about
+        1.3 s and 0.4 s on 5M points); an exception it raises stops the build."""
         pts = np.asarray(points, dtype=np.float64)
         if pts.ndim != 2 or pts.shape[1] != 3:
             raise EnvironmentInputError(f"environment points must be (n, 3), got shape {pts.shape}")
@@ -36,7 +40,11 @@ class Environment:
             raise EnvironmentInputError(f"octree resolution must be positive, got {resolution!r}")
         self.points = pts
         self.resolution = float(resolution)
-        self.tree = cKDTree(pts) if len(pts) else None
+        # Sliding-midpoint splits without node shrinking: on 5M points 2.5x faster to build and
+        # 2.8x faster to query with a distance bound than scipy's balanced, compact default.
+        self.tree = cKDTree(pts, balanced_tree=False, compact_nodes=False) if len(pts) else None
+        if progress is not None:
+            progress(0.75)
         self.octree = coal.makeOctree(pts, self.resolution) if len(pts) else None
         self.identity = coal.Transform3s()
 

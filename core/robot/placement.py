@@ -61,12 +61,13 @@ def suggest_base(centres: np.ndarray, normals: np.ndarray, robot: Robot, environ
                  progress: Callable[[float], None] | None = None) -> tuple[np.ndarray, float]:
     """The candidate base that gives the most valid poses, and that fraction of the sample.
 
-    centres, normals: (m, 3) SLDs; environment_points: (n, 3) the cloud. Bases inside the
-    cloud are skipped. ``robot`` is used to try the candidates (so it must not be in use on
-    another thread meanwhile) and is left at its original base. ``normals_known=False`` (the
-    cloud had no normals, so the normals' side is arbitrary): each candidate is tried with the
-    normals turned towards it, in patches of SLDs linked within ``link_radius`` (m; default
-    2.3 times the median spacing of the centres, about 2μ as in SLD generation). ``progress``
+    centres, normals: (m, 3) SLDs; environment_points: (n, 3) the cloud, or its prebuilt
+    `Environment`. Bases inside the cloud are skipped. ``robot`` is used to try the candidates
+    (so it must not be in use on another thread meanwhile) and is left at its original base.
+    ``normals_known=False`` (the cloud had no normals, so the normals' side is arbitrary): each
+    candidate is tried with the normals turned towards it, in patches of SLDs linked within
+    ``link_radius`` (m; default 2.3 times the median spacing of the centres, about 2μ as in SLD
+    generation). ``progress``
     is called with the fraction of candidates tried after each one; an exception it raises
     stops the search (how a caller cancels).
     """
@@ -77,7 +78,8 @@ def suggest_base(centres: np.ndarray, normals: np.ndarray, robot: Robot, environ
     pick = np.linspace(0, len(centres) - 1, min(sample, len(centres))).astype(int)
     if not normals_known:
         part, normals = sign_patches(centres, normals, link_radius or _link_radius(centres))
-    env = Environment(np.asarray(environment_points, dtype=np.float64))
+    env = environment_points if isinstance(environment_points, Environment) else \
+        Environment(np.asarray(environment_points, dtype=np.float64))
     solver = SolverParams(max_attempts=6)
     original = robot.T_world_base
     best, best_ok = original, -1
