@@ -16,7 +16,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("plan", type=Path, metavar="PLAN.json", help="plan file written by `sldseg plan`")
     p.add_argument("--to", choices=FORMATS, required=True, help="output format")
     p.add_argument("--out", type=Path, required=True, metavar="PATH",
-                   help="output file; for krl NAME.src and NAME.dat are written beside it (NAME from its file name)")
+                   help="output file, in an existing folder; for krl NAME.src and NAME.dat are written beside it "
+                        "(NAME from its file name)")
     p.add_argument("--stream-output", type=int, default=1, metavar="N",
                    help="KRL: digital output $OUT[N] switching the abrasive stream (default 1)")
     p.add_argument("--points-per-sub", type=int, default=200, metavar="N",
@@ -36,6 +37,8 @@ def run(args: argparse.Namespace) -> int:
     from sldseg.core.plans.programs import write_program
     from sldseg.core.plans.waypoints import check_robot, plan_waypoints
 
+    if not args.out.parent.is_dir():  # a mistyped folder is refused, not created
+        raise ValueError(f"{args.out}: folder {args.out.parent} does not exist")
     plan = load_plan(args.plan)
     source = str(args.plan)
     args.base = (0.0, 0.0, 0.0, 0.0)  # the programs are in the robot's own frame

@@ -120,6 +120,7 @@ def test_krl_reads_back_to_the_plans_joint_angles_and_stream_switches(plan, robo
 
 
 def test_krl_command_writes_src_and_dat_named_after_the_output(plan_file, tmp_path, capsys):
+    (tmp_path / "krl").mkdir()
     assert main(["export", str(plan_file), "--to", "krl", "--out", str(tmp_path / "krl" / "bridge 1.src"),
                  "--stream-output", "3"]) == 0
     src = (tmp_path / "krl" / "bridge_1.src").read_text()
@@ -229,3 +230,11 @@ def test_an_unwritable_output_gives_a_one_line_error(plan_file, tmp_path, capsys
     assert main(["export", str(plan_file), "--to", fmt, "--out", str(out)]) == 2
     one_line_error(capsys, str(out))
     assert blocker.read_text() == "not a folder"
+
+
+@pytest.mark.parametrize("fmt", ["krl", "ros", "csv"])
+def test_a_missing_output_folder_is_refused_not_created(plan_file, tmp_path, capsys, fmt):
+    out = tmp_path / "typo" / "plan.out"
+    assert main(["export", str(plan_file), "--to", fmt, "--out", str(out)]) == 2
+    one_line_error(capsys, "does not exist")
+    assert not out.parent.exists()
