@@ -26,7 +26,7 @@ from sldseg.app.panels.settings import SettingsPanel
 from sldseg.app.plan_view import result_waypoints
 from sldseg.app.robot_scene import RobotScene
 from sldseg.app.session import Published, Session
-from sldseg.app.uploads import cloud_upload_problem, folder_bytes, guard_uploads, too_large
+from sldseg.app.uploads import UploadStreams, cloud_upload_problem, too_large
 from sldseg.core.clouds.cloud import Cloud
 from sldseg.core.plans.waypoints import Waypoints
 
@@ -67,6 +67,9 @@ class App:
         gui.configure_theme(control_width="large")
         self.status = gui.add_markdown("Starting…")
         self.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
+        # Before the panels, which register their upload buttons with it.
+        self.uploads = UploadStreams(server, config.upload_dir, config.upload_quota_bytes, self.upload_refusal,
+                                     self.notify)
         self.clouds = CloudPanel(self)
         self.layers = LayersPanel(self)
         self.settings = SettingsPanel(self)
@@ -79,9 +82,6 @@ class App:
                                unusable=self.drop_failed_upload)
         self.robot = RobotScene(server, self.session.robot)
         server.on_client_connect(self.layers.on_connect)
-        guard_uploads(server, self.upload_refusal,
-                      lambda client, reason: client.add_notification("Upload refused", reason, color="red",
-                                                                     auto_close_seconds=12.0))
 
     def drop_failed_upload(self, path: Path) -> None:
         """An uploaded cloud that cannot be opened is deleted and leaves the list; the data
@@ -93,7 +93,8 @@ class App:
 
     def upload_refusal(self, button: str, name: str, size: int) -> str | None:
         """Why an upload announced as ``name`` of ``size`` bytes to the upload button with uuid
-        ``button`` is refused before it is sent, or None to accept it."""
+        ``button`` is refused before it is sent, or None to accept it (the upload folder's quota is
+        ``self.uploads``'s rule)."""
         if button == self.clouds.upload._impl.uuid:
             problem = cloud_upload_problem(name, size, self.config.max_upload_bytes)
         elif button == self.review.upload._impl.uuid:
@@ -102,13 +103,7 @@ class App:
                 problem = f"{name!r}: not a plan.json"
         else:
             return None
-        if problem is not None:
-            return problem
-        used = folder_bytes(self.config.upload_dir)
-        if used + size > self.config.upload_quota_bytes:
-            return (f"{name!r}: the upload folder holds {used / 1e6:.0f} MB of its "
-                    f"{self.config.upload_quota_bytes / 1e6:.0f} MB quota")
-        return None
+        return problem
 
     def open(self, path: Path) -> int:
         """Open a cloud (the session places the robot and computes everything)."""
@@ -122,7 +117,9 @@ class App:
             return
         self.progress.visible = True
         self.progress.value = float(np.clip(100.0 * fraction, 0.0, 100.0))
-        self.status.content = f"Working: **{stage}**…"
+        job = self.session.running if hasattr(self, "session") else None
+        detail = f" at μ = {job.params.radius * 1000:.0f} mm" if job is not None and job.params is not None else ""
+        self.status.content = f"Working: **{stage}**{detail}…"
 
     def notify(self, title: str, message: str, client: viser.ClientHandle | None = None) -> None:
         """A red notification to one client, or to all; server folders are cut from the message."""

@@ -13,7 +13,9 @@ import dataclasses
 import json
 import logging
 import threading
+import time
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -101,6 +103,7 @@ class Session:
         self._pipeline: Pipeline | None = None
         self._cloud_path: Path | None = None
         self._staged: _Staged | None = None
+        self._background = ThreadPoolExecutor(max_workers=2, thread_name_prefix="sldseg-open")
         self.scale = 1.0
         """Coordinates as loaded times this (0.001 for a file in millimetres)."""
         self.latest: Published | None = None
@@ -221,7 +224,7 @@ class Session:
             staged = self._staged_cloud(path, scale, params, task, generation, base)
             self.robot.T_world_base = staged.T_world_base
             pipeline = Pipeline(staged.cloud, self.robot, task, pair_radius=self.pair_radius,
-                                environment=staged.environment)
+                                environment=staged.environment.result())
             result = pipeline.run(params, progress=self._reporter(generation), optimise=False)
             self._check(generation)
         except Superseded:
@@ -249,23 +252,25 @@ class Session:
 
     def _staged_cloud(self, path: Path, scale: float, params: Params, task: TaskParams, generation: int,
                       base: np.ndarray | None) -> _Staged:
-        """The cloud at ``path`` times ``scale``, its collision model and its robot base. What is
-        done is kept across a superseded attempt, so that a slider moved while a cloud opens does
-        not make it load the file or place the robot again."""
-        staged = self._staged
-        if staged is None or (staged.path, staged.scale) != (path, scale) or resample_needed(staged.cloud, params):
-            self._progress("loading", 0.0)
-            cloud = load_cloud(path, n_min=params.n_min, radius=params.radius, scale=scale)
-            staged = self._staged = _Staged(path, scale, cloud)
-        self._check(generation)
+        """The cloud at ``path`` times ``scale``, its collision model and its robot base.
+
+        The file is read and the collision model built on a background thread that a newer
+        request does not stop: the newer job waits for the same result (reporting every quarter
+        of a second, so it takes over at once), and a slider moved while a cloud opens does not
+        make it read the file, build the model or place the robot again.
+        """
         report = self._reporter(generation)
+        staged = self._staged
+        if staged is None or (staged.path, staged.scale) != (path, scale):
+            staged = self._staged = _Staged(path, scale, self._background.submit(
+                load_cloud, path, n_min=params.n_min, radius=params.radius, scale=scale))
+        cloud = _wait(staged.loading, "loading", report)
+        if resample_needed(cloud, params):  # a mesh sampled for the μ or n_min of an older request
+            self._staged = None
+            return self._staged_cloud(path, scale, params, task, generation, base)
         if staged.environment is None:
-            # Built to the end even when superseded (a newer request needs it just the same);
-            # the KD-tree, most of the time, lets the GIL go, so requests keep arriving.
-            report("collision model", 0.0)
-            staged.environment = Environment(staged.cloud.points, SolverParams().octree_resolution,
-                                             progress=lambda f: self._progress("collision model", f))
-            self._check(generation)
+            staged.environment = self._background.submit(Environment, cloud.points, SolverParams().octree_resolution)
+        environment = _wait(staged.environment, "collision model", report)
         if base is not None:
             staged.T_world_base = base
         elif staged.T_world_base is None:
@@ -273,12 +278,11 @@ class Session:
         if staged.T_world_base is None:
             from sldseg.core.clouds.sld import generate_slds
 
-            cloud = staged.cloud
             report("placing the robot", 0.0)
             slds = generate_slds(cloud.points, cloud.normals, params,
                                  progress=lambda f: report("placing the robot", 0.5 * f))
             staged.T_world_base, _ = suggest_base(
-                slds.centres, slds.normals, self.robot, staged.environment, task,
+                slds.centres, slds.normals, self.robot, environment, task,
                 normals_known=cloud.normals is not None, link_radius=2.0 * params.radius,
                 progress=lambda f: report("placing the robot", 0.5 + 0.5 * f))
         self._check(generation)
@@ -291,9 +295,26 @@ class _Staged:
 
     path: Path
     scale: float
-    cloud: Cloud
-    environment: Environment | None = None
+    loading: Future
+    """Of the `Cloud`."""
+    environment: Future | None = None
+    """Of its `Environment`."""
     T_world_base: np.ndarray | None = None
+
+    @property
+    def cloud(self) -> Cloud:
+        return self.loading.result()
+
+
+def _wait(future: Future, stage: str, report: Callable[[str, float], None]):
+    """The future's result, reporting ``stage`` every 0.25 s meanwhile (an exception the report
+    raises leaves the future running); the fraction shown grows towards 1 with the wait."""
+    started = time.monotonic()
+    while True:
+        try:
+            return future.result(timeout=0.25)
+        except TimeoutError:
+            report(stage, 1.0 - 1.0 / (1.0 + time.monotonic() - started))
 
 
 def resample_needed(cloud: Cloud, params: Params) -> bool:

@@ -5,6 +5,7 @@ injected, since the tests run as root, which no read-only folder stops."""
 from __future__ import annotations
 
 import errno
+import io
 import threading
 from types import SimpleNamespace
 
@@ -13,6 +14,8 @@ import pytest
 from sldseg.app.server import App, ServerConfig
 from tests.conftest import SCANS
 from tests.test_browser import free_port
+
+CLIENT = 7
 
 
 class Client:
@@ -49,6 +52,37 @@ def full_disk(path):
     raise OSError(errno.ENOSPC, "No space left on device", str(path))
 
 
+class FullDisk(io.FileIO):
+    """A partial upload file on a full disk: it is created, but no byte fits."""
+
+    def write(self, data):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+
+def upload(app, button, transfer: str, name: str, content: bytes, part_bytes: int = 256 * 1024,
+           size: int | None = None) -> None:
+    """Send ``content`` to the upload ``button`` as the browser does: an announcement (of ``size``
+    bytes, default its length), then its parts, through every registered handler."""
+    from viser import _messages
+
+    handlers = app.server.gui._websock_interface._incoming_handlers
+    parts = [content[i:i + part_bytes] for i in range(0, len(content), part_bytes)]
+    start = _messages.FileTransferStartUpload(source_component_uuid=button._impl.uuid, transfer_uuid=transfer,
+                                              filename=name, mime_type="application/octet-stream",
+                                              part_count=len(parts), size_bytes=len(content) if size is None else size)
+    for handler in handlers[_messages.FileTransferStartUpload]:
+        handler(CLIENT, start)
+    for i, content in enumerate(parts):
+        part = _messages.FileTransferPart(source_component_uuid=button._impl.uuid, transfer_uuid=transfer,
+                                          part_index=i, content=content)
+        for handler in handlers[_messages.FileTransferPart]:
+            handler(CLIENT, part)
+
+
+def upload_files(app) -> list[str]:
+    return sorted(p.name for p in app.config.upload_dir.iterdir()) if app.config.upload_dir.is_dir() else []
+
+
 def test_an_export_onto_a_full_disk_is_a_notification_and_keeps_the_result(app, monkeypatch):
     import sldseg.app.panels.results as results
 
@@ -63,56 +97,86 @@ def test_an_export_onto_a_full_disk_is_a_notification_and_keeps_the_result(app, 
 
 
 def test_an_upload_onto_a_full_disk_is_a_notification_and_keeps_the_result(app, monkeypatch):
-    import sldseg.app.panels.cloud as cloud
-
-    before = app.shown
-    monkeypatch.setattr(cloud, "store_upload", lambda name, content, folder, limit: full_disk(folder / "x.ply"))
-    monkeypatch.setattr(app.clouds, "upload", SimpleNamespace(value=SimpleNamespace(name="scan.ply", content=b"x")))
+    before, files = app.shown, upload_files(app)
     client = Client()
-    app.clouds._on_upload(SimpleNamespace(client=client))
+    monkeypatch.setattr(app.server, "get_clients", lambda: {CLIENT: client})
+    monkeypatch.setattr(app.uploads, "opener", lambda path: FullDisk(path, "xb"))
+    upload(app, app.clouds.upload, "full", "scan.ply", (SCANS / "scanned_panel_with_hole.ply").read_bytes())
+    assert app.uploads.wait_idle(30)
     (title, body), = client.notes
     assert title == "Upload failed" and body == "scan.ply: cannot be stored (No space left on device)"
+    assert str(app.config.upload_dir) not in body and upload_files(app) == files  # no partial file left
+    assert "full" not in app.uploads.transfers
     assert app.shown is before and app.session.generation == before.generation
 
 
-def test_an_oversized_upload_is_refused_when_announced_with_no_part_buffered(app):
+def test_an_oversized_upload_is_refused_when_announced_with_no_part_buffered(app, monkeypatch):
     from viser import _messages
 
     gui = app.server.gui
     ws = gui._websock_interface
     handlers = ws._incoming_handlers
     button = app.clouds.upload._impl.uuid
+    client = Client()
+    monkeypatch.setattr(app.server, "get_clients", lambda: {CLIENT: client})
+    files = upload_files(app)
 
     def announce(transfer: str, name: str, size: int) -> None:
         message = _messages.FileTransferStartUpload(source_component_uuid=button, transfer_uuid=transfer,
                                                     filename=name, mime_type="application/octet-stream",
                                                     part_count=max(size // 10**6, 1), size_bytes=size)
         for handler in handlers[_messages.FileTransferStartUpload]:
-            handler(0, message)
+            handler(CLIENT, message)
 
     def send_part(transfer: str) -> None:
         part = _messages.FileTransferPart(source_component_uuid=button, transfer_uuid=transfer, part_index=0,
                                           content=b"\0" * 10**6)
         for handler in handlers[_messages.FileTransferPart]:
-            handler(0, part)
+            handler(CLIENT, part)
 
     announce("huge", "scan.ply", 10**9)  # 1 GB against the 200 MB limit
     send_part("huge")
-    assert "huge" not in gui._current_file_upload_states  # dropped at once: its parts are not kept
+    assert "huge" not in gui._current_file_upload_states and "huge" not in app.uploads.transfers
+    assert client.notes == [("Upload refused", "'scan.ply' is 1000.0 MB; the limit is 200 MB")]
+    assert upload_files(app) == files  # nothing written either
     announce("fine", "scan.ply", 5 * 10**6)
-    assert "fine" in gui._current_file_upload_states  # an acceptable one goes ahead
-    gui._current_file_upload_states.pop("fine")
+    assert "fine" in app.uploads.transfers and "fine" not in gui._current_file_upload_states  # goes ahead, streamed
+    ws._client_disconnect_cb[-1](SimpleNamespace(client_id=CLIENT))  # the tab goes: its partial file too
+    assert "fine" not in app.uploads.transfers and upload_files(app) == files
     assert app.upload_refusal(button, "scan.ply", 10**9) == "'scan.ply' is 1000.0 MB; the limit is 200 MB"
     assert app.upload_refusal(button, "notes.docx", 10).startswith("'notes.docx': unknown cloud format")
     assert app.upload_refusal(app.review.upload._impl.uuid, "plan.json", 10) is None
 
 
-def test_an_uploaded_cloud_that_cannot_be_opened_leaves_the_folder_and_the_list(app, monkeypatch):
-    before = app.shown
-    upload = SimpleNamespace(name="broken.ply", content=b"ply\nformat ascii 1.0\nelement vertex 5\nend_header\n")
-    monkeypatch.setattr(app.clouds, "upload", SimpleNamespace(value=upload))
-    app.clouds._on_upload(SimpleNamespace(client=Client()))
-    assert app.session.wait_idle(60)
+def test_an_uploaded_cloud_that_cannot_be_opened_leaves_the_folder_and_the_list(app):
+    before, files = app.shown, upload_files(app)
+    upload(app, app.clouds.upload, "broken", "broken.ply", b"ply\nformat ascii 1.0\nelement vertex 5\nend_header\n")
+    assert app.uploads.wait_idle(30) and app.session.wait_idle(60)
+    assert upload_files(app) == files
     assert not any(p.suffix == ".ply" for p in app.config.upload_dir.glob("*"))
     assert not any("broken" in name for name in app.clouds.choices)
     assert app.shown is before and app.shown.cloud_path.name == "scanned_panel_with_hole.ply"
+
+
+def test_an_uploaded_plan_is_stored_and_shown_without_recomputing(app):
+    (plan, _), files = app.results.export_plan("plan")[:2], upload_files(app)
+    generation = app.session.generation
+    upload(app, app.review.upload, "plan", "my plan.json", plan.read_bytes(), part_bytes=64 * 1024)
+    assert app.uploads.wait_idle(30)
+    (stored,) = set(upload_files(app)) - set(files)
+    assert stored.startswith("plan-") and stored.endswith(".json")
+    assert (app.config.upload_dir / stored).read_bytes() == plan.read_bytes()
+    assert app.reviewing == app.config.upload_dir / stored and app.session.generation == generation
+    assert "Showing `my plan.json` as exported" in app.review.info.content
+
+
+def test_an_uploaded_cloud_is_stored_listed_and_opened(app):
+    """Last in this module: the uploaded cloud becomes the one shown."""
+    content, files = (SCANS / "scanned_panel_with_hole.ply").read_bytes(), upload_files(app)
+    upload(app, app.clouds.upload, "good", "my scan.ply", content)
+    assert app.uploads.wait_idle(30)
+    (stored,) = set(upload_files(app)) - set(files)
+    path = app.config.upload_dir / stored
+    assert stored.startswith("upload-") and stored.endswith("-my_scan.ply") and path.read_bytes() == content
+    assert app.clouds.choices[stored] == path
+    assert app.session.wait_idle(120) and app.shown.cloud_path == path

@@ -11,7 +11,7 @@ import viser
 
 from sldseg.app.panels.layers import MAX_DISPLAY_POINTS
 from sldseg.app.session import Published, Request
-from sldseg.app.uploads import UploadError, list_clouds, store_upload
+from sldseg.app.uploads import cloud_upload_name, list_clouds
 
 if TYPE_CHECKING:
     from sldseg.app.server import App
@@ -33,7 +33,7 @@ class CloudPanel:
                      f"up to {app.config.max_upload_bytes / 1e6:.0f} MB")
             self.info = gui.add_markdown("")
         self.choice.on_update(lambda _: self._choose())
-        self.upload.on_upload(self._on_upload)
+        app.uploads.register(self.upload, cloud_upload_name, self._on_upload)
 
     def refresh(self, select: Path | None = None) -> None:
         """List the clouds of the data and upload folders; open ``select`` if given."""
@@ -96,16 +96,6 @@ class CloudPanel:
         elif self.app.reviewing is not None:  # back from a reopened plan to the computed one
             self.app.publish(shown)
 
-    def _on_upload(self, event: viser.GuiEvent) -> None:
-        uploaded = self.upload.value
-        try:
-            path = store_upload(uploaded.name, uploaded.content, self.app.config.upload_dir,
-                                self.app.config.max_upload_bytes)
-        except UploadError as exc:
-            self.app.notify("Upload refused", str(exc), event.client)
-            return
-        except OSError as exc:  # a full or read-only upload folder: the session keeps what it shows
-            self.app.notify("Upload failed", f"{uploaded.name}: cannot be stored ({exc.strerror or exc})",
-                            event.client)
-            return
+    def _on_upload(self, client: viser.ClientHandle | None, name: str, path: Path) -> None:
+        """An uploaded cloud, stored at ``path`` (``name`` as the browser called it): list and open it."""
         self.refresh(select=path)

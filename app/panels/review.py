@@ -9,8 +9,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import viser
 
-from sldseg.app.uploads import list_clouds, too_large
-from sldseg.core.atomic import atomic_path
+from sldseg.app.uploads import list_clouds
 from sldseg.core.clouds.cloud import CloudError, load_cloud
 from sldseg.core.plans.export import PlanFileError, load_plan
 from sldseg.core.plans.waypoints import plan_waypoints
@@ -33,7 +32,7 @@ class ReviewPanel:
             self.upload = gui.add_upload_button("Open plan", icon=viser.Icon.FILE_UPLOAD,
                                                 hint="A plan.json exported by sldseg, shown without recomputing")
             self.info = gui.add_markdown("")
-        self.upload.on_upload(self._on_upload)
+        app.uploads.register(self.upload, plan_upload_name, self._on_upload)
 
     def open(self, path: Path, cloud_path: Path | None = None, label: str | None = None) -> bool:
         """Show the plan at ``path`` (called ``label``, default its file name) over ``cloud_path``
@@ -79,20 +78,12 @@ class ReviewPanel:
                     return p
         return None
 
-    def _on_upload(self, event: viser.GuiEvent) -> None:
-        uploaded = self.upload.value
-        problem = too_large(uploaded.name, len(uploaded.content), MAX_PLAN_BYTES)
-        if problem is not None:
-            self.app.notify("Plan refused", problem, event.client)
-            return
-        folder = self.app.config.upload_dir
-        path = folder / f"plan-{uuid.uuid4().hex[:8]}.json"  # a name the server makes up
-        try:
-            folder.mkdir(parents=True, exist_ok=True)
-            with atomic_path(path) as tmp:
-                tmp.write_bytes(uploaded.content)
-        except OSError as exc:
-            self.app.notify("Upload failed", f"{uploaded.name}: cannot be stored ({exc.strerror or exc})",
-                            event.client)
-            return
-        self.open(path, label=uploaded.name)
+    def _on_upload(self, client: viser.ClientHandle | None, name: str, path: Path) -> None:
+        """An uploaded plan, stored at ``path`` (``name`` as the browser called it): show it."""
+        self.open(path, label=name)
+
+
+def plan_upload_name(name: str) -> str:
+    """The stored file name for an uploaded plan: ``plan-<hex>.json``, fresh each call (the
+    browser's ``name`` is not used)."""
+    return f"plan-{uuid.uuid4().hex[:8]}.json"

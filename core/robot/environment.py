@@ -8,7 +8,6 @@ set, it needs boxes or triangles); the KD-tree answers the cheap, batched questi
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 
 import coal
 import numpy as np
@@ -27,10 +26,7 @@ class Environment:
     measured against the octree are conservative by up to resolution * sqrt(3) / 2.
     """
 
-    def __init__(self, points: np.ndarray, resolution: float = 0.02,
-                 progress: Callable[[float], None] | None = None) -> None:
-        """``progress(fraction)`` is called between building the KD-tree and the octree (about
-        1.3 s and 0.4 s on 5M points); an exception it raises stops the build."""
+    def __init__(self, points: np.ndarray, resolution: float = 0.02) -> None:
         pts = np.asarray(points, dtype=np.float64)
         if pts.ndim != 2 or pts.shape[1] != 3:
             raise EnvironmentInputError(f"environment points must be (n, 3), got shape {pts.shape}")
@@ -43,8 +39,6 @@ class Environment:
         # Sliding-midpoint splits without node shrinking: on 5M points 2.5x faster to build and
         # 2.8x faster to query with a distance bound than scipy's balanced, compact default.
         self.tree = cKDTree(pts, balanced_tree=False, compact_nodes=False) if len(pts) else None
-        if progress is not None:
-            progress(0.75)
         self.octree = coal.makeOctree(pts, self.resolution) if len(pts) else None
         self.identity = coal.Transform3s()
 
