@@ -140,7 +140,7 @@ class App:
             r = published.result
             if len(r.slds) == 0:
                 self.notify("No SLDs", f"{published.cloud_path.name}: no planar patch of {r.params.n_min} points "
-                            f"within μ = {r.params.radius * 1000:.0f} mm; check the units (metres) or raise μ")
+                            f"within μ = {r.params.radius * 1000:.0f} mm; check the Units (Cloud panel) or raise μ")
             with self.server.atomic():
                 self.progress.visible = False
                 self.status.content = (f"**{r.n_segments} segments**, {r.n_isolated} isolated, "

@@ -9,6 +9,7 @@ import io
 import threading
 from types import SimpleNamespace
 
+import numpy as np
 import pytest
 
 from sldseg.app.server import App, ServerConfig
@@ -180,3 +181,15 @@ def test_an_uploaded_cloud_is_stored_listed_and_opened(app):
     assert stored.startswith("upload-") and stored.endswith("-my_scan.ply") and path.read_bytes() == content
     assert app.clouds.choices[stored] == path
     assert app.session.wait_idle(120) and app.shown.cloud_path == path
+
+
+def test_the_units_choice_opens_the_shown_cloud_again_at_that_scale(app):
+    """After the upload test: the shown cloud is an uploaded copy of the panel, in metres."""
+    metres = app.shown
+    app.clouds.units.value = "cm"  # a programmatic change runs the callbacks as a user's does
+    assert app.session.wait_idle(120)
+    assert app.session.scale == 0.01 and app.shown.cloud_path == metres.cloud_path
+    np.testing.assert_allclose(app.shown.cloud.points, metres.cloud.points * 0.01)
+    app.clouds.units.value = "m"
+    assert app.session.wait_idle(120)
+    assert app.session.scale == 1.0 and len(app.shown.result.slds) == len(metres.result.slds)

@@ -17,6 +17,10 @@ if TYPE_CHECKING:
     from sldseg.app.server import App
 
 
+#: The file's length unit -> metres per unit.
+UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+
+
 class CloudPanel:
     """Choosing a cloud opens it: the session places the robot and computes everything."""
 
@@ -31,8 +35,11 @@ class CloudPanel:
                 "Upload cloud", icon=viser.Icon.UPLOAD,
                 hint=f"PLY, PCD, OBJ, STL, XYZ, PTS, TXT, NPY, NPZ, LAS, LAZ; "
                      f"up to {app.config.max_upload_bytes / 1e6:.0f} MB")
+            self.units = gui.add_dropdown("Units", tuple(UNITS), initial_value="m",
+                                          hint="What the file's coordinates are in; sldseg works in metres")
             self.info = gui.add_markdown("")
         self.choice.on_update(lambda _: self._choose())
+        self.units.on_update(lambda _: self._units_changed())
         app.uploads.register(self.upload, cloud_upload_name, self._on_upload)
 
     def refresh(self, select: Path | None = None) -> None:
@@ -54,7 +61,13 @@ class CloudPanel:
     def open(self, path: Path) -> int:
         """Submit ``path`` with the current settings; returns the request's number."""
         settings = self.app.settings
-        return self.app.session.submit(Request(cloud_path=path, params=settings.params(), task=settings.task()))
+        return self.app.session.submit(Request(cloud_path=path, params=settings.params(), task=settings.task(),
+                                               scale=UNITS[self.units.value]))
+
+    def _units_changed(self) -> None:
+        """The shown cloud is opened again in the new units (and the robot placed again)."""
+        if self.app.shown is not None:
+            self.app.session.submit(Request(scale=UNITS[self.units.value]))
 
     def show(self, published: Published) -> None:
         """The shown cloud's counts, and the list pointing at it."""
