@@ -199,3 +199,54 @@ def test_an_exported_plan_reopens_without_recomputing_and_exports_krl(tmp_path, 
     (folder,) = (out / "plans").iterdir()
     assert {p.name for p in folder.iterdir()} >= {"plan.json", "waypoints.csv", "sldseg_plan.src", "sldseg_plan.dat"}
     assert load_plan(folder / "plan.json")["runs"] == document["runs"]  # re-exported as it was, not recomputed
+
+
+def wall_cloud(path: Path, n: int) -> Path:
+    """A corrugated 3 m × 2 m wall of ``n`` points in front of the robot, as a binary PLY."""
+    rng = np.random.default_rng(0)
+    y, z = rng.uniform(-1.5, 1.5, n), rng.uniform(0.0, 2.0, n)
+    x = 1.2 + 0.05 * np.sin(y * 2 * np.pi / 0.3) + rng.normal(0, 0.001, n)
+    header = f"ply\nformat binary_little_endian 1.0\nelement vertex {n}\n" \
+             "property float x\nproperty float y\nproperty float z\nend_header\n"
+    with open(path, "wb") as f:
+        f.write(header.encode())
+        f.write(np.c_[x, y, z].astype("<f4").tobytes())
+    return path
+
+
+def test_a_5m_point_cloud_opens_and_a_slider_moved_meanwhile_is_taken_within_2_s(tmp_path, page):
+    data = tmp_path / "data"
+    data.mkdir()
+    shutil.copy(ROOT / "assets" / "scans" / "scanned_panel_with_hole.ply", data / "a_panel.ply")
+    wall_cloud(data / "wall_5m.ply", 5_000_000)
+    out = tmp_path / "serve"
+    out.mkdir()
+    with serving(out, "--data-dir", str(data)) as url:
+        tab = page.context.new_page()
+        tab.goto(url)
+        tab.wait_for_selector("text=/\\d+ segments/", timeout=120_000)  # the panel, opened first
+        cloud_box = tab.locator("label", has_text="Cloud").first.get_attribute("for")
+        tab.locator(f'[id="{cloud_box}"]').click()
+        tab.get_by_role("option", name="wall_5m.ply").click()
+        status = tab.locator("p", has_text=re.compile("Working|segments")).first
+        # While it is processed (the file read, its collision model or the robot's placement):
+        deadline = time.monotonic() + 60
+        while not (stage := re.search("collision model|placing the robot|slds|poses", status.inner_text())):
+            assert time.monotonic() < deadline, status.inner_text()
+            time.sleep(0.05)
+        stage = stage.group(0)
+        thumb = tab.locator(f'[id="{tab.locator("label", has_text="μ radius (mm)").get_attribute("for")}"] '
+                            "[role=slider]")
+        thumb.focus()
+        moved = time.monotonic()
+        thumb.press("End")  # μ = 120 mm
+        while "μ = 120 mm" not in status.inner_text():
+            assert time.monotonic() - moved < 2.0, f"still {status.inner_text()!r} after 2 s"
+            time.sleep(0.05)
+        print(f"slider moved during {stage!r}: taken after {time.monotonic() - moved:.2f} s")
+        # It ends with the 5M-point cloud's result at the new μ, the view thinned to 1M points.
+        tab.locator("text=/5,000,000 points \\(the view shows 1,000,000\\)/").first.wait_for(timeout=180_000)
+        assert re.search(r"\d+ segments", status.inner_text())
+        tab.close()
+    log = (out / "server.log").read_text()
+    assert "Traceback" not in log
