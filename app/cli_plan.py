@@ -49,7 +49,8 @@ def run(args: argparse.Namespace) -> int:
     ctx = PlanContext(n_points=len(cloud.points), centres=result.slds.centres, normals=result.slds.normals,
                       q=result.poses.q, status_names=tuple(STATUS_NAMES[s] for s in result.poses.status),
                       params=params, task=task, robot=robot_description(robot), cloud_name=args.cloud.name,
-                      cloud_sha256=PlanContext.cloud_digest(args.cloud))
+                      cloud_sha256=PlanContext.cloud_digest(args.cloud),
+                      coverage=result.coverage.summary() if result.coverage is not None else None)
     document = plan_document(result.plan, ctx)
     json_path, csv_path = write_plan(document, args.out)
 
@@ -60,6 +61,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"hint              {hint}")
     print()
     print(plan_report(result.plan))
+    if (c := document.get("coverage")) is not None:
+        print(f"coverage          of {c['maintained_area_m2']:.2f} m² maintained: "
+              f"on target {100 * c['share_ok']:.0f} %, under {100 * c['share_under']:.0f} %, "
+              f"over 2x {100 * c['share_over']:.0f} %, "
+              f"median {c['dose_median']:.2f}x target; overspray {100 * c['overspray']:.0f} %")
     print()
     print(f"wrote             {json_path}")
     print(f"                  {csv_path}")

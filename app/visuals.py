@@ -9,7 +9,7 @@ from sldseg.core.params import GRAPH_NAMES, Params
 from sldseg.core.plans.report import metrics_report
 from sldseg.core.plans.waypoints import Waypoints
 from sldseg.core.segments.clustering import ISOLATED, NO_POSE
-from sldseg.core.segments.graphs import PairCriteria, edge_masks
+from sldseg.core.segments.graphs import PairCriteria, combined_mask, edge_masks
 
 ISOLATED_RGB = np.array([215, 215, 215], dtype=np.uint8)
 NO_POSE_RGB = np.array([95, 95, 105], dtype=np.uint8)
@@ -51,6 +51,51 @@ def point_colors_by_segment(point_labels: np.ndarray, sld_labels: np.ndarray) ->
     reg = point_labels >= 0
     colors[reg] = label_colors(sld_labels)[point_labels[reg]]
     return colors
+
+
+#: Dose classes of the coverage layer: (name, RGB) for points off the plan, under, on and over target.
+DOSE_CLASSES = (("not maintained", (200, 200, 200)), ("under target", (40, 110, 230)),
+                ("on target", (40, 170, 70)), ("over 2× target", (225, 60, 40)))
+
+
+def dose_colors(dose_ratio: np.ndarray, maintained: np.ndarray, under_below: float, over_above: float) -> np.ndarray:
+    """(n, 3) uint8 colour per point by its dose as a multiple of the target (n,): the classes of
+    ``DOSE_CLASSES``, darker the further a point is from the target (at 0 and at 3× the darkest);
+    points not maintained are grey, lighter the less overspray they get."""
+    ratio = np.asarray(dose_ratio, dtype=np.float64)
+    cls = np.where(~maintained, 0, np.where(ratio < under_below, 1, np.where(ratio > over_above, 3, 2)))
+    base = np.array([rgb for _, rgb in DOSE_CLASSES], dtype=np.float64)[cls]
+    off = np.clip(np.abs(ratio - 1.0) / 2.0, 0.0, 1.0)  # 0 on target, 1 at 0x or 3x
+    shade = np.where(cls == 0, 1.0 - 0.35 * np.clip(ratio, 0.0, 1.0), 1.0 - 0.45 * off)
+    return np.clip(base * shade[:, None], 0, 255).astype(np.uint8)
+
+
+def dose_legend(summary: dict) -> str:
+    """Markdown legend of the coverage layer, with each class's share of the maintained area."""
+    shares = {"under target": summary["share_under"], "on target": summary["share_ok"],
+              "over 2× target": summary["share_over"]}
+    swatches = []
+    for (name, _), swatch in zip(DOSE_CLASSES, ("⬜", "🟦", "🟩", "🟥")):  # the layer's hues, as markdown can show
+        share = f" {100 * shares[name]:.0f} %" if name in shares else ""
+        swatches.append(f"{swatch} {name}{share}")
+    return (" · ".join(swatches) + f"  \nTarget {summary['target_dose_s_m2']:.0f} s/m² (rows 2μ apart at the "
+            f"spot speed); median {summary['dose_median']:.2f}× target; overspray {100 * summary['overspray']:.0f} %")
+
+
+def coverage_markdown(summary: dict) -> str:
+    """The metrics panel's coverage lines: shares of the maintained area and overspray per segment."""
+    rows = [f"**Blast coverage** ({summary['spot']} spot, σ = {1000 * summary['sigma_m']:.0f} mm) of "
+            f"{summary['maintained_area_m2']:.2f} m² maintained: on target {100 * summary['share_ok']:.0f} %, "
+            f"under {100 * summary['share_under']:.0f} %, over 2× {100 * summary['share_over']:.0f} %; "
+            f"overspray {100 * summary['overspray']:.0f} % of the abrasive; {summary['n_without_sld']:,} points "
+            "on no SLD", "", "| segment | m² | on | under | over | overspray |", "|---:|---:|---:|---:|---:|---:|"]
+    for g in summary["groups"]:
+        if g["n_points"] == 0:
+            continue
+        name = "isolated" if g["segment"] == ISOLATED else str(g["segment"] + 1)
+        rows.append(f"| {name} | {g['area_m2']:.2f} | {100 * g['share_ok']:.0f} % | {100 * g['share_under']:.0f} % "
+                    f"| {100 * g['share_over']:.0f} % | {100 * g['overspray']:.0f} % |")
+    return "\n".join(rows)
 
 
 def display_subset(n: int, limit: int) -> np.ndarray | slice:
@@ -122,7 +167,7 @@ def graph_images(criteria: PairCriteria, params: Params, labels: np.ndarray, siz
     rank = np.empty(n, dtype=np.int64)
     rank[order] = np.arange(n)
     masks = edge_masks(criteria, params)
-    masks["B"] = np.logical_and.reduce([masks[c] for c in params.combine])
+    masks["B"] = combined_mask(criteria, params)  # with the partition rule when it is on
     s = max(1, min(size, n))
     images = {}
     for name in (*GRAPH_NAMES, "B"):

@@ -45,6 +45,14 @@ class Params:
     """Graphs intersected into the combined graph B of equation 20, from "theta", "d", "p",
     "q". The paper's equation prints d, p and q. "d" is always included: edges exist only
     between SLDs within τd, which is what keeps the graphs sparse."""
+    separate_across_surfaces: bool = True
+    """Also cut every edge of B across which another scanned surface stands: the rule the
+    paper's experiment 3 asks for (a segment spanning both sides of the girder's vertical
+    ribs). A pair is cut when cloud points in front of both SLDs' planes lie in the sheet its
+    stream sweeps from one pose to the other, lifted off the surface
+    (`sldseg.core.segments.barriers`, geometry in ``BarrierParams``). Needs the cloud and the
+    poses, so it applies where the pair criteria carry the test (the pipeline's do); computed
+    once per pose set, so switching it or moving a τ is a mask."""
     min_planarity: float = 4.0
     """Smallest ratio λ_mid / λ_min of a point group's covariance eigenvalues for the
     group to count as planar (section 2.2); λ_max / λ_min is then larger still. A group
@@ -85,6 +93,9 @@ class Params:
             raise ParamsError("combine must include the centre-distance graph 'd' "
                               f"(edges exist only within tau_d), got {combine}")
         object.__setattr__(self, "combine", tuple(c for c in GRAPH_NAMES if c in combine))
+        if not isinstance(self.separate_across_surfaces, (bool, np.bool_)):
+            raise ParamsError(f"separate_across_surfaces must be True or False, got {self.separate_across_surfaces!r}")
+        object.__setattr__(self, "separate_across_surfaces", bool(self.separate_across_surfaces))
         check_positive("min_planarity", self.min_planarity)
         if self.min_planarity < 1.0:
             raise ParamsError("min_planarity is a ratio λ_mid/λ_min and must be at least 1, "

@@ -1,10 +1,11 @@
 """The method end to end, each stage cached by the parameters it depends on.
 
 cloud ─▶ SLDs (μ, n_min, planarity, seed) ─▶ poses (+ robot base, task) ─▶ pair criteria
-(+ pair radius) ─▶ labels and plans (+ τθ, τd, τp, τq, combined graphs, plan parameters)
+(+ pair radius; + the partition test, the first time ``separate_across_surfaces`` is on) ─▶
+labels and plans (+ τθ, τd, τp, τq, combined graphs, the partition switch, plan parameters)
 
-Moving a τ re-runs only the last stage; moving μ re-runs everything after the cloud; moving
-the robot's base re-runs poses onward. A ``Pipeline`` holds one cloud and one robot; it is
+Moving a τ or the partition switch re-runs only the last stage; moving μ re-runs everything
+after the cloud; moving the robot's base re-runs poses onward. A ``Pipeline`` holds one cloud and one robot; it is
 not thread-safe (the app runs one at a time per session).
 
 Normals of unknown side: when the cloud has no normals (``Cloud.normals is None``), SLD
@@ -28,13 +29,16 @@ from sldseg.core.clouds.cloud import Cloud
 from sldseg.core.clouds.orient import orient_towards
 from sldseg.core.clouds.sld import SLDs, generate_slds
 from sldseg.core.params import Params
+from sldseg.core.plans.coverage import CoverageReport, result_coverage
 from sldseg.core.plans.plan import Plan, PlanParams, plan_blasting
+from sldseg.core.plans.waypoints import schedule_waypoints
 from sldseg.core.robot.environment import Environment
 from sldseg.core.robot.model import Robot
 from sldseg.core.robot.poses import Poses, SolverParams, select_poses
 from sldseg.core.robot.task import TaskParams
+from sldseg.core.segments.barriers import BarrierParams
 from sldseg.core.segments.clustering import cluster
-from sldseg.core.segments.graphs import PairCriteria, combined_edges, pair_criteria
+from sldseg.core.segments.graphs import PairCriteria, combined_edges, pair_criteria, with_barriers
 
 #: Params fields that SLD generation depends on; the others only affect graphs.
 SLD_FIELDS = ("radius", "n_min", "min_planarity", "plane_tolerance", "seed_attempts", "seed")
@@ -59,6 +63,8 @@ class Result:
     plan: Plan
     seconds: dict[str, float]
     """Wall time of each stage that ran (cached stages are absent)."""
+    coverage: CoverageReport | None = None
+    """Blast coverage of the default plan, when the routing solver's plans were asked for."""
 
     @property
     def n_segments(self) -> int:
@@ -74,10 +80,13 @@ class Pipeline:
 
     def __init__(self, cloud: Cloud, robot: Robot, task: TaskParams = TaskParams(),
                  solver: SolverParams = SolverParams(), plan_params: PlanParams = PlanParams(),
-                 pair_radius: float = 0.0, environment: Environment | None = None) -> None:
+                 pair_radius: float = 0.0, environment: Environment | None = None,
+                 barriers: BarrierParams | None = None) -> None:
         """``pair_radius`` (m): candidate pairs are kept up to max(τd, pair_radius), so that
         raising τd up to it needs no new KD-tree query. ``environment``: the cloud's collision
-        model if the caller has one (it is built from the cloud at the first pose stage otherwise)."""
+        model if the caller has one (it is built from the cloud at the first pose stage otherwise).
+        ``barriers``: geometry of the test ``Params.separate_across_surfaces`` applies (None: the
+        defaults), run once per pose set on every candidate pair, the first time the rule is on."""
         self.cloud = cloud
         self.environment = environment
         self.robot = robot
@@ -89,6 +98,9 @@ class Pipeline:
         self._poses: tuple[tuple, SLDs, Poses] | None = None
         self._criteria: tuple[tuple, PairCriteria] | None = None
         self._result: tuple[tuple, Result] | None = None
+        self.barriers = barriers or BarrierParams()
+        self._barriers_of: BarrierParams | None = None
+        """The geometry the cached criteria's ``blocked`` was computed with."""
 
     def set_base(self, T_world_base: np.ndarray) -> None:
         """Move the robot's base (4, 4) in the cloud's frame; poses are recomputed next run."""
@@ -140,8 +152,17 @@ class Pipeline:
             self._criteria = ((poses_key, radius), pair_criteria(slds.centres, slds.normals, poses.q, radius))
             seconds["pairs"] = time.perf_counter() - t
         criteria = self._criteria[1]
+        if params.separate_across_surfaces and (criteria.blocked is None or self._barriers_of != self.barriers):
+            # Once per pose set, for every candidate pair: a τ change or the switch is a mask.
+            report("barriers", 0.0)
+            t = time.perf_counter()
+            env = self.environment
+            criteria = with_barriers(criteria, env.points, slds.centres, slds.normals,
+                                     nozzle_exits(self.robot, poses.q), self.barriers, tree=env.tree)
+            self._criteria, self._barriers_of = (self._criteria[0], criteria), self.barriers
+            seconds["barriers"] = time.perf_counter() - t
 
-        result_key = (self._criteria[0], params, self.plan_params, optimise)
+        result_key = (self._criteria[0], params, self.plan_params, optimise, self._barriers_of)
         if self._result is not None and self._result[0] == result_key:
             return self._result[1]
         report("segments", 0.0)
@@ -155,9 +176,19 @@ class Pipeline:
                              self.plan_params, edges=(i, j), optimise=optimise, cancelled=cancelled)
         seconds["plan"] = time.perf_counter() - t
         report("plans", 1.0)
+        coverage = None
+        if optimise:  # the final plan's coverage; the quick first answer goes without
+            report("coverage", 0.0)
+            t = time.perf_counter()
+            chosen = plan.chosen
+            waypoints = schedule_waypoints(chosen.order, chosen.t_s, chosen.stream_on, poses.q, labels,
+                                           slds.centres, slds.normals)
+            coverage = result_coverage(self.cloud.points, self.cloud.normals, slds.point_labels, slds.centres,
+                                       slds.normals, labels, poses.ok, waypoints, plan.rates)
+            seconds["coverage"] = time.perf_counter() - t
         report("done", 1.0)
         result = Result(params=params, slds=slds, poses=poses, criteria=criteria, edges=(i, j), labels=labels,
-                        plan=plan, seconds=seconds)
+                        plan=plan, seconds=seconds, coverage=coverage)
         self._result = (result_key, result)
         return result
 
@@ -176,6 +207,11 @@ def facing_base(slds: SLDs, base: np.ndarray) -> SLDs:
     if len(slds) == 0:
         return slds
     return replace(slds, normals=orient_towards(slds.centres, slds.normals, base, link_radius=2.0 * slds.radius))
+
+
+def nozzle_exits(robot: Robot, q: np.ndarray) -> np.ndarray:
+    """(m, 3) m nozzle exit of each pose q (m, 6) rad in the cloud's frame, NaN rows where q is."""
+    return robot.fk_many(q)[:, :3, 3].copy()
 
 
 def robot_description(robot: Robot) -> dict:

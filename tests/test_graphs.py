@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -9,7 +10,15 @@ import pytest
 
 from sldseg.core.params import Params
 from sldseg.core.robot.joints import joint_differences
-from sldseg.core.segments.graphs import GraphError, combined_edges, dense_graphs, edge_masks, pair_criteria
+from sldseg.core.segments.graphs import (
+    GraphError,
+    combined_edges,
+    combined_mask,
+    dense_graphs,
+    edge_masks,
+    pair_criteria,
+    with_barriers,
+)
 
 
 def random_slds(rng: np.random.Generator, n: int = 160, unposed: int = 10):
@@ -152,3 +161,39 @@ def test_bad_shapes_are_refused():
         pair_criteria(np.zeros((2, 3)), np.zeros((2, 3)), np.zeros((2, 5)), 0.2)
     with pytest.raises(GraphError, match="radius must be positive"):
         pair_criteria(np.zeros((2, 3)), np.zeros((2, 3)), np.zeros((2, 6)), 0.0)
+
+
+# ----------------------------------------------------------------- the partition rule in B
+
+
+def test_blocked_pairs_leave_b_only_while_the_rule_is_on():
+    rng = np.random.default_rng(5)
+    centres, normals, q = random_slds(rng)
+    params = Params(combine=("d", "q"), tau_q=(0.3,) * 6)
+    crit = pair_criteria(centres, normals, q, params.tau_d)
+    plain = combined_mask(crit, params)
+    assert crit.blocked is None and plain.any()  # criteria without the test: B as in the paper
+    cut = np.arange(len(crit.i)) % 3 == 0
+    marked = dataclasses.replace(crit, blocked=cut)
+    assert np.array_equal(combined_mask(marked, params), plain & ~cut)
+    i, j = combined_edges(marked, params)
+    assert np.array_equal(i, crit.i[plain & ~cut]) and np.array_equal(j, crit.j[plain & ~cut])
+    off = dataclasses.replace(params, separate_across_surfaces=False)
+    assert np.array_equal(combined_mask(marked, off), plain)
+    # The dense reference graphs stay the paper's four and their combination.
+    assert np.array_equal(dense_graphs(centres, normals, q, params)["B"][crit.i, crit.j], plain)
+
+
+def test_with_barriers_marks_exactly_the_pairs_a_wall_stands_between():
+    """Discs on the floor z = 0 either side of a 0.2 m wall at x = 0.5, streams straight up."""
+    xs, ys = np.meshgrid(np.arange(0.25, 0.76, 0.1), np.arange(0.0, 0.31, 0.1))
+    centres = np.c_[xs.ravel(), ys.ravel(), np.zeros(xs.size)]
+    normals = np.tile([0.0, 0.0, 1.0], (len(centres), 1))
+    q = np.zeros((len(centres), 6))
+    wy, wz = np.meshgrid(np.arange(-0.2, 0.5, 0.005), np.arange(0.0, 0.2, 0.005))
+    wall = np.c_[np.full(wy.size, 0.5), wy.ravel(), wz.ravel()]
+    crit = with_barriers(pair_criteria(centres, normals, q, 0.25), wall, centres, normals, centres + [0, 0, 0.2])
+    across = (centres[crit.i, 0] < 0.5) & (centres[crit.j, 0] > 0.5) | (centres[crit.i, 0] > 0.5) & (
+        centres[crit.j, 0] < 0.5)
+    assert across.any() and (~across).any()
+    assert np.array_equal(crit.blocked, across)

@@ -24,7 +24,8 @@ def pipeline(panel):
 def test_a_tau_change_reuses_slds_poses_and_pairs(pipeline):
     first = pipeline.run(Params())
     second = pipeline.run(dataclasses.replace(Params(), tau_d=0.1, tau_p=0.005))
-    assert set(second.seconds) == {"segments", "plan"}
+    assert {"segments", "plan"} <= set(second.seconds)  # and what follows the plan (coverage)
+    assert not {"slds", "poses", "pairs", "barriers"} & set(second.seconds)
     assert second.poses is first.poses and second.criteria is first.criteria
     assert second.n_segments != first.n_segments or not np.array_equal(second.labels, first.labels)
     assert pipeline.run(Params()).labels.tolist() == first.labels.tolist()
@@ -47,6 +48,27 @@ def test_moving_the_base_recomputes_poses_not_slds(pipeline):
         assert not np.array_equal(np.nan_to_num(second.poses.q), np.nan_to_num(first.poses.q))
     finally:
         pipeline.set_base(np.eye(4))
+
+
+def test_the_partition_test_runs_once_per_pose_set_and_only_when_asked(panel, pipeline):
+    first = pipeline.run(Params())
+    assert first.criteria.blocked is not None and len(first.criteria.blocked) == len(first.criteria.i)
+    off = pipeline.run(Params(separate_across_surfaces=False))
+    tau = pipeline.run(dataclasses.replace(Params(), tau_p=0.02))
+    early = {"slds", "poses", "pairs", "barriers"}
+    assert not early & set(off.seconds) and not early & set(tau.seconds)
+    assert off.criteria is first.criteria and tau.criteria is first.criteria
+    pipeline.set_base(base_pose(0.1, 0.0, 0.0, 0.0))
+    try:
+        assert {"poses", "pairs", "barriers"} <= set(pipeline.run(Params()).seconds)  # a new pose set
+    finally:
+        pipeline.set_base(np.eye(4))
+    # With the rule off from the start the test is not run, until it is switched on.
+    fresh = Pipeline(panel, Robot.default())
+    without = fresh.run(Params(separate_across_surfaces=False), optimise=False)
+    assert without.criteria.blocked is None and "barriers" not in without.seconds
+    switched = fresh.run(Params(), optimise=False)
+    assert "barriers" in switched.seconds and not {"slds", "poses", "pairs"} & set(switched.seconds)
 
 
 def test_labels_and_plan_agree_with_poses(pipeline):

@@ -216,3 +216,23 @@ def test_a_tampered_plan_is_refused_naming_the_field(plan, tmp_path, case):
     with pytest.raises(PlanFileError, match=message) as caught:
         load_plan(path)
     assert str(caught.value).startswith(f"{path}: ")
+
+
+def test_a_plan_carries_its_coverage_and_a_tampered_one_is_refused(tmp_path):
+    from sldseg.app.cli import main
+    from tests.conftest import SCANS
+
+    out = tmp_path / "planned"
+    assert main(["plan", str(SCANS / "scanned_panel_with_hole.ply"), "--base", "-0.2", "0.07", "0", "90",
+                 "--solver-seconds", "0.2", "--out", str(out)]) == 0
+    planned = load_plan(out / "plan.json")
+    coverage = planned["coverage"]
+    assert coverage["share_ok"] + coverage["share_under"] + coverage["share_over"] == pytest.approx(1.0)
+    assert {g["segment"] for g in coverage["groups"]} == {*range(planned["n_segments"]), -1}
+    for field, value, message in (("share_ok", 1.5, r"coverage\.share_ok: 1\.5 outside"),
+                                  ("groups", "all", r"coverage\.groups: expected a list")):
+        tampered = copy.deepcopy(planned)
+        tampered["coverage"][field] = value
+        (out / "plan.json").write_text(json.dumps(tampered))
+        with pytest.raises(PlanFileError, match=message):
+            load_plan(out / "plan.json")

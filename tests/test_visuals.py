@@ -104,3 +104,17 @@ def test_the_browser_gets_a_bounded_seeded_preview_of_big_clouds():
     assert np.array_equal(keep, visuals.display_subset(5_000_000, 1_000_000))
     # Evenly thinned: each tenth of the cloud keeps about a tenth of the preview.
     assert np.allclose(np.histogram(keep, bins=10, range=(0, 5_000_000))[0], 100_000, rtol=0.02)
+
+
+def test_dose_colours_follow_the_classes_and_the_legend_gives_their_shares():
+    ratio = np.array([0.0, 0.5, 0.95, 1.0, 1.9, 2.5, 3.0, 0.4])
+    maintained = np.array([True] * 7 + [False])
+    c = visuals.dose_colors(ratio, maintained, under_below=0.9, over_above=2.0).astype(int)
+    hue = np.argmax(c, axis=1)  # 2: blue (under), 1: green (on target), 0: red (over)
+    assert hue[:2].tolist() == [2, 2] and hue[2:5].tolist() == [1, 1, 1] and hue[5:7].tolist() == [0, 0]
+    assert c[3].sum() > c[4].sum() and c[6].sum() < c[5].sum()  # darker away from the target
+    assert np.ptp(c[7]) == 0  # not maintained: a grey
+    summary = {"share_ok": 0.5, "share_under": 0.25, "share_over": 0.25, "target_dose_s_m2": 125.0,
+               "dose_median": 1.2, "overspray": 0.1}
+    legend = visuals.dose_legend(summary)
+    assert "on target 50 %" in legend and "under target 25 %" in legend and "overspray 10 %" in legend

@@ -31,7 +31,10 @@ class LayersPanel:
         gui = app.server.gui
         with gui.add_folder("Layers"):
             self.show_cloud = gui.add_checkbox("Cloud", True)
-            self.color_by = gui.add_dropdown("Colour cloud by", ("height", "segment"))
+            self.color_by = gui.add_dropdown("Colour cloud by", ("height", "segment", "blast dose"),
+                                             hint="blast dose: the abrasive each point gets from the plan, "
+                                                  "against the dose of rows 2μ apart at the spot speed")
+            self.legend = gui.add_markdown("")
             self.show_discs = gui.add_checkbox("SLD discs", True)
             self.show_edges = gui.add_checkbox("Combined graph", False)
             self.show_paths = gui.add_checkbox("Blast paths", True)
@@ -39,6 +42,22 @@ class LayersPanel:
         self.color_by.on_update(lambda _: self.redraw())
         for handle in (self.show_cloud, self.show_discs, self.show_edges, self.show_paths, self.show_robot):
             handle.on_update(lambda _: self.apply_visibility())
+
+    def _cloud_colors(self, published: Published, keep) -> np.ndarray:
+        """Colours of the shown points ``keep`` (an index or slice) by the chosen quantity, and its legend."""
+        r, by = published.result, self.color_by.value
+        self.legend.content = ""
+        if by == "segment":
+            return visuals.point_colors_by_segment(r.slds.point_labels[keep], r.labels)
+        if by == "blast dose" and r.coverage is not None:
+            c = r.coverage
+            summary = c.summary()
+            self.legend.content = visuals.dose_legend(summary)
+            return visuals.dose_colors(c.dose[keep] / c.target, c.maintained[keep], summary["under_below"],
+                                       summary["over_above"])
+        if by == "blast dose":
+            self.legend.content = "The blast dose follows with the optimised plans…"
+        return visuals.height_colors(published.cloud.points[keep])
 
     def redraw(self) -> None:
         """Colour-by changed: send the cloud again."""
@@ -65,10 +84,9 @@ class LayersPanel:
         r = published.result
         cloud = published.cloud
         layers = self._handles
-        if force_cloud or self._cloud_id != id(cloud) or self.color_by.value == "segment":
+        if force_cloud or self._cloud_id != id(cloud) or self.color_by.value != "height":
             keep = visuals.display_subset(len(cloud.points), MAX_DISPLAY_POINTS)
-            colors = (visuals.point_colors_by_segment(r.slds.point_labels[keep], r.labels)
-                      if self.color_by.value == "segment" else visuals.height_colors(cloud.points[keep]))
+            colors = self._cloud_colors(published, keep)
             layers["cloud"] = scene.add_point_cloud("/cloud", cloud.points[keep].astype(np.float32), colors,
                                                     point_size=0.003, precision="float32",
                                                     visible=self.show_cloud.value)

@@ -36,6 +36,8 @@ class ResultsPanel:
         gui = app.server.gui
         with gui.add_folder("Metrics"):
             self.metrics = gui.add_markdown("")
+        with gui.add_folder("Blast coverage", expand_by_default=False):
+            self.coverage = gui.add_markdown("")
         with gui.add_folder("Graph images", expand_by_default=False):
             gui.add_markdown("SLDs ordered by segment; black: an edge. Only SLDs within τd are ever "
                              "compared, so θ, p and q show their edges among those.")
@@ -51,6 +53,8 @@ class ResultsPanel:
         r = published.result
         self.metrics.content = visuals.metrics_markdown(plan_metrics(r.plan), r.n_segments, r.n_isolated,
                                                         len(r.slds), int(r.poses.ok.sum()))
+        self.coverage.content = (visuals.coverage_markdown(r.coverage.summary()) if r.coverage is not None
+                                 else "Blast coverage follows with the optimised plans…")
         for name, image in visuals.graph_images(r.criteria, r.params, r.labels).items():
             self.graph_images[name].image = image
 
@@ -59,6 +63,8 @@ class ResultsPanel:
         self.metrics.content = visuals.metrics_markdown(document["metrics"], document["n_segments"],
                                                         document["n_isolated"], document["n_slds"],
                                                         document["n_with_pose"])
+        coverage = document.get("coverage")
+        self.coverage.content = visuals.coverage_markdown(coverage) if coverage else "The plan file has no coverage."
         blank = np.full((8, 8, 3), 255, dtype=np.uint8)
         for handle in self.graph_images.values():
             handle.image = blank
@@ -98,7 +104,8 @@ class ResultsPanel:
         ctx = PlanContext(n_points=len(shown.cloud.points), centres=r.slds.centres, normals=r.slds.normals,
                           q=r.poses.q, status_names=tuple(STATUS_NAMES[s] for s in r.poses.status),
                           params=r.params, task=shown.task, robot=robot, cloud_name=shown.cloud_path.name,
-                          cloud_sha256=PlanContext.cloud_digest(shown.cloud_path))
+                          cloud_sha256=PlanContext.cloud_digest(shown.cloud_path),
+                          coverage=r.coverage.summary() if r.coverage is not None else None)
         return plan_document(r.plan, ctx)
 
     def _on_export(self, event: viser.GuiEvent) -> None:

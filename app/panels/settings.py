@@ -36,6 +36,9 @@ class SettingsPanel:
                                           hint="Always on: edges only exist within τd")
             self.use_p = gui.add_checkbox("Combine p graph", "p" in d.combine)
             self.use_q = gui.add_checkbox("Combine q graph", "q" in d.combine)
+            self.separate = gui.add_checkbox("Separate across surfaces", d.separate_across_surfaces,
+                                             hint="Cut an edge of B where another surface (a rib) stands in the "
+                                                  "stream swept between the two poses")
         with gui.add_folder("Task"):
             # From 0.07 m: the stream must be longer than the 5 cm ignored around its target
             # plus its 1 cm radius, or it could never be tested for blocking.
@@ -46,7 +49,7 @@ class SettingsPanel:
             self.move_base = gui.add_checkbox("Drag robot base", False,
                                               hint="Show a gizmo on the robot's base; poses re-run on release")
         for handle in (self.mu, self.n_min, self.tau_theta, self.tau_d, self.tau_p, *self.tau_q,
-                       self.use_theta, self.use_p, self.use_q):
+                       self.use_theta, self.use_p, self.use_q, self.separate):
             handle.on_update(lambda _: self.submit_params())
         for handle in (self.standoff, self.max_angle, self.clearance):
             handle.on_update(lambda _: self.submit_task())
@@ -58,7 +61,8 @@ class SettingsPanel:
                            if box.value]
         return Params(radius=self.mu.value / 1000.0, n_min=int(self.n_min.value),
                       tau_theta=math.radians(self.tau_theta.value), tau_d=self.tau_d.value, tau_p=self.tau_p.value,
-                      tau_q=tuple(math.radians(s.value) for s in self.tau_q), combine=tuple(combine))
+                      tau_q=tuple(math.radians(s.value) for s in self.tau_q), combine=tuple(combine),
+                      separate_across_surfaces=self.separate.value)
 
     def task(self) -> TaskParams:
         """TaskParams as the sliders set them; raises TaskError for limits that contradict."""

@@ -72,6 +72,8 @@ class PlanContext:
     """File name of the cloud the plan was made from (no folder), to reopen the plan over it."""
     cloud_sha256: str = ""
     """SHA-256 of that cloud file (``core.hashing.file_sha256``), "" if not known."""
+    coverage: dict | None = None
+    """The plan's blast coverage (``CoverageReport.summary()``), if it was computed."""
 
     @staticmethod
     def cloud_digest(path: str | os.PathLike[str]) -> str:
@@ -125,6 +127,7 @@ def plan_document(plan: Plan, ctx: PlanContext, created: datetime | None = None)
                   "velocity_limit_rad_s": rates.velocity_limit.tolist(),
                   "acceleration_limit_rad_s2": rates.acceleration_limit.tolist()},
         "metrics": plan_metrics(plan),
+        **({"coverage": _jsonable(ctx.coverage)} if ctx.coverage is not None else {}),
     }
 
 

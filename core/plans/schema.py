@@ -232,7 +232,20 @@ def plan_schema(lower: list[float], upper: list[float]) -> Check:
         {"units": mapping(string()), "task": record({}), "created": timestamp(),
          "cloud": record({}, {"file": string(), "n_points": count, "sha256": digest}),
          "without_pose": array(record({"sld_id": count, "status": string()})), "rates": rates,
-         "waypoints": record({"file": string(), "sha256": string(pattern=SHA256), "rows": count})})
+         "waypoints": record({"file": string(), "sha256": string(pattern=SHA256), "rows": count}),
+         "coverage": coverage_schema()})
+
+
+def coverage_schema() -> Check:
+    """The ``coverage`` summary of a plan (``sldseg.core.plans.coverage.CoverageReport.summary``)."""
+    share, count, positive = number(0, 1), integer(0), number(0)
+    group = record({"segment": integer(), "n_points": count, "area_m2": positive, "share_ok": share,
+                    "share_under": share, "share_over": share, "overspray": share, "blasting_s": positive})
+    return record({"spot": string(), "sigma_m": positive, "target_dose_s_m2": positive, "n_points": count,
+                   "n_maintained": count, "share_ok": share, "share_under": share, "share_over": share,
+                   "overspray": share, "groups": array(group)},
+                  {"maintained_area_m2": positive, "dose_median": positive, "dose_p05": positive,
+                   "blasting_s": positive, "n_without_sld": count, "n_unposed": count})
 
 
 def check_plan(document: Any) -> None:

@@ -4,18 +4,22 @@ Edges only ever join SLDs whose centres are within τd, so the graphs are sparse
 pairs come from a KD-tree radius query, the four criteria are evaluated on those pairs only,
 and thresholding them is a cheap mask. ``pair_criteria`` is the expensive step, worth caching;
 ``edge_masks`` and ``combined_edges`` re-threshold it for any τ at or below its radius.
+``with_barriers`` adds the partition test of ``barriers`` (another surface between two SLDs),
+computed once per pose set too, which ``combined_edges`` applies when
+``Params.separate_across_surfaces`` is set.
 ``dense_graphs`` builds the n × n binary matrices for display and for reference tests.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
 from sldseg.core.params import GRAPH_NAMES, Params
+from sldseg.core.segments.barriers import BarrierParams, blocked_pairs
 
 
 class GraphError(ValueError):
@@ -45,6 +49,9 @@ class PairCriteria:
     """(e,) float64 mean centre-to-plane distance (m), equation 16; inf for perpendicular discs."""
     dq: np.ndarray
     """(e, 6) float64 absolute joint differences (rad), equation 18."""
+    blocked: np.ndarray | None = None
+    """(e,) bool: another scanned surface stands between the pair (`barriers.blocked_pairs`),
+    or None where the test was not run (it needs the cloud and the nozzles: `with_barriers`)."""
 
 
 def pair_criteria(centres: np.ndarray, normals: np.ndarray, q: np.ndarray, radius: float,
@@ -88,11 +95,35 @@ def edge_masks(criteria: PairCriteria, params: Params, names: tuple[str, ...] = 
     return {name: tests[name]() for name in names}
 
 
-def combined_edges(criteria: PairCriteria, params: Params) -> tuple[np.ndarray, np.ndarray]:
-    """Edges (i, j), each (k,) int64 with i < j, of the combined graph B (equation 20)."""
+def combined_mask(criteria: PairCriteria, params: Params) -> np.ndarray:
+    """(e,) bool: the pairs that are edges of the combined graph B (equation 20), less those
+    ``criteria.blocked`` marks when ``params.separate_across_surfaces`` is set. Criteria without
+    the partition test (``blocked`` None) are not partitioned."""
     masks = edge_masks(criteria, params, params.combine)
     keep = np.logical_and.reduce(list(masks.values()))
+    if params.separate_across_surfaces and criteria.blocked is not None:
+        keep &= ~criteria.blocked
+    return keep
+
+
+def combined_edges(criteria: PairCriteria, params: Params) -> tuple[np.ndarray, np.ndarray]:
+    """Edges (i, j), each (k,) int64 with i < j, of the combined graph B (equation 20), less
+    the pairs another surface separates where the criteria carry that test (`combined_mask`)."""
+    keep = combined_mask(criteria, params)
     return criteria.i[keep], criteria.j[keep]
+
+
+def with_barriers(criteria: PairCriteria, points: np.ndarray, centres: np.ndarray, normals: np.ndarray,
+                  nozzles: np.ndarray | None, barriers: BarrierParams | None = None,
+                  tree: cKDTree | None = None) -> PairCriteria:
+    """A copy of ``criteria`` with ``blocked`` set for every pair: whether cloud points (n, 3) of
+    another surface stand between the two SLDs (centres, normals (m, 3); nozzles (m, 3) the
+    nozzle exit of each pose, NaN rows or None for none); ``barriers`` the test's geometry (None:
+    the defaults); ``tree`` a ``cKDTree`` of the points to reuse. Done once per pose set;
+    thresholds and the switch stay a mask."""
+    blocked = blocked_pairs(points, centres, normals, nozzles, criteria.i, criteria.j, barriers or BarrierParams(),
+                            tree=tree)
+    return replace(criteria, blocked=blocked)
 
 
 @numba.njit(cache=True)
