@@ -25,6 +25,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from sldseg.core.adjacency import PairSet
 from sldseg.core.clouds.cloud import Cloud
 from sldseg.core.clouds.orient import orient_towards
 from sldseg.core.clouds.sld import SLDs, generate_slds
@@ -172,8 +173,10 @@ class Pipeline:
         seconds["segments"] = time.perf_counter() - t
         report("optimising plans" if optimise else "plans", 0.0)
         t = time.perf_counter()
+        blocked = None if criteria.blocked is None else \
+            PairSet(criteria.i[criteria.blocked], criteria.j[criteria.blocked], criteria.n)
         plan = plan_blasting(slds.centres, slds.normals, poses.q, labels, params, self.robot.velocity_limit,
-                             self.plan_params, edges=(i, j), optimise=optimise, cancelled=cancelled)
+                             self.plan_params, edges=(i, j), optimise=optimise, cancelled=cancelled, blocked=blocked)
         seconds["plan"] = time.perf_counter() - t
         report("plans", 1.0)
         coverage = None

@@ -16,8 +16,10 @@ from sldseg.app.session import base_pose_for
 from sldseg.core.clouds.cloud import load_cloud
 from sldseg.core.params import Params
 from sldseg.core.pipeline import Pipeline
+from sldseg.core.plans.coverage import result_coverage
 from sldseg.core.plans.export import plan_metrics
 from sldseg.core.plans.report import percent, plans_table
+from sldseg.core.plans.waypoints import schedule_waypoints
 from sldseg.core.robot.model import Robot, base_pose
 
 #: Section 4: (experiment, scene, SLDs, segments, travel before/after (m), its printed improvement,
@@ -102,6 +104,28 @@ def main() -> None:
         print(f"| {e} | {pj[0]} → {pj[1]} | {b.joint_travel_total_rad:.0f} → {a.joint_travel_total_rad:.0f} "
               f"({a.joint_blasting_rad.sum():.0f} + {a.joint_linking_rad.sum():.0f}) | {pjp} | "
               f"{percent(b.joint_travel_total_rad, a.joint_travel_total_rad)} | {per_joint} |")
+
+    print()
+    print("Blast coverage (`core/plans/coverage.py`: Gaussian spot σ = μ, target = rows 2μ apart at the spot "
+          "speed), of (a) and of the exported plan, by one spot model:")
+    print()
+    print("| cloud | maintained (m²) | plan | on target | under | over 2× | median dose (× target) | overspray |")
+    print("|---|---:|---|---:|---:|---:|---:|---:|")
+    clouds = [(f"{e} `{sc}`", c, r) for e, sc, *_, c, r in scenes] + [(f"`{n}`", c, r) for n, c, r in real]
+    for label, cloud, r in clouds:
+        for name, summary in (("(a)", schedule_coverage(cloud, r, r.plan.schedules["boustrophedon"])),
+                              ("exported", r.coverage.summary())):
+            print(f"| {label} | {summary['maintained_area_m2']:.2f} | {name} | {100 * summary['share_ok']:.0f}% "
+                  f"| {100 * summary['share_under']:.0f}% | {100 * summary['share_over']:.0f}% "
+                  f"| {summary['dose_median']:.2f} | {100 * summary['overspray']:.0f}% |")
+
+
+def schedule_coverage(cloud, r, schedule) -> dict:
+    """The coverage summary of one of a result's plans."""
+    w = schedule_waypoints(schedule.order, schedule.t_s, schedule.stream_on, r.poses.q, r.labels, r.slds.centres,
+                           r.slds.normals)
+    return result_coverage(cloud.points, cloud.normals, r.slds.point_labels, r.slds.centres, r.slds.normals,
+                           r.labels, r.poses.ok, w, r.plan.rates).summary()
 
 
 if __name__ == "__main__":

@@ -13,10 +13,12 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
+from sldseg.core.adjacency import PairSet
 from sldseg.core.bundled import bundled
 from sldseg.core.clouds.cloud import Cloud, load_cloud
 from sldseg.core.params import Params, ParamsError
 from sldseg.core.pipeline import Pipeline
+from sldseg.core.plans.cost import stream_rule
 from sldseg.core.robot.model import Robot, base_pose
 from sldseg.core.segments.barriers import BarrierParams, blocked_pairs, sheet_reach
 from sldseg.core.segments.graphs import combined_mask
@@ -89,6 +91,33 @@ def test_ribs_give_the_wall_between_them_segments_of_its_own(rib_wall_runs):
     # Computed once for the pose set: switching the rule was a mask.
     assert "barriers" in on.seconds and not {"slds", "poses", "pairs", "barriers"} & set(off.seconds)
     assert off.criteria is on.criteria
+
+
+def test_the_stream_never_stays_on_across_a_rib_with_the_rule(rib_wall_runs):
+    """The stream rule follows the partition: no plan of the rule's result blasts across a rib;
+    without the rule, the plans do (the control)."""
+    on, off = rib_wall_runs
+    c, n = on.slds.centres, on.slds.normals
+    wall = (n[:, 1] < -0.9) & (c[:, 1] > WALL_Y - 0.01)
+    side = np.digitize(c[:, 0], RIBS_X)
+
+    def blasted_across(result) -> int:
+        count = 0
+        for s in result.plan.schedules.values():
+            a, b = s.order[:-1], s.order[1:]
+            count += int((s.stream_on[1:] & wall[a] & wall[b] & (side[a] != side[b])).sum())
+        return count
+
+    assert blasted_across(off) > 0
+    assert blasted_across(on) == 0
+    # The rule itself, on the pairs it cut that the stream rule alone would blast across.
+    crit = on.criteria
+    a, b = crit.i[crit.blocked], crit.j[crit.blocked]
+    free = stream_rule(a, b, c, n, on.poses.q, Params())
+    assert free.sum() > 50
+    cut = stream_rule(a, b, c, n, on.poses.q, Params(), blocked=PairSet(a, b, crit.n))
+    assert not cut.any()
+    assert np.array_equal(stream_rule(a, b, c, n, on.poses.q, RULE_OFF, blocked=PairSet(a, b, crit.n)), free)
 
 
 def test_only_edges_across_a_rib_are_cut(rib_wall_runs):

@@ -197,3 +197,15 @@ def test_with_barriers_marks_exactly_the_pairs_a_wall_stands_between():
         centres[crit.j, 0] < 0.5)
     assert across.any() and (~across).any()
     assert np.array_equal(crit.blocked, across)
+
+
+def test_a_pair_set_answers_membership_in_either_order_like_a_python_set():
+    from sldseg.core.adjacency import PairSet
+
+    rng = np.random.default_rng(4)
+    i, j = rng.integers(0, 50, 300), rng.integers(0, 50, 300)
+    pairs = PairSet(i, j, 50)
+    truth = {(min(a, b), max(a, b)) for a, b in zip(i.tolist(), j.tolist())}
+    a, b = rng.integers(0, 50, 2000), rng.integers(0, 50, 2000)
+    assert pairs.contains(a, b).tolist() == [(min(x, y), max(x, y)) in truth for x, y in zip(a.tolist(), b.tolist())]
+    assert len(pairs) == len(truth) and not PairSet([], [], 50).contains(a, b).any()

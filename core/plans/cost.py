@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sldseg.core.adjacency import PairSet
 from sldseg.core.params import Params
 from sldseg.core.robot.joints import joint_differences
 from sldseg.core.segments.graphs import criteria_of
@@ -113,17 +114,26 @@ class PlanCost:
 
 
 def stream_rule(a: np.ndarray, b: np.ndarray, centres: np.ndarray, normals: np.ndarray, q: np.ndarray,
-                params: Params, continuous: np.ndarray | None = None) -> np.ndarray:
+                params: Params, continuous: np.ndarray | None = None, blocked: PairSet | None = None) -> np.ndarray:
     """(k,) bool: may the stream stay on over the steps a[k] → b[k]?
 
     Only when the spot stays on one surface (the two SLDs are joined in the geometric graphs d
-    and p: centres within τd, mean centre-to-plane distance within τp) and the nozzle does not
-    sweep (no joint moves more than its τq). centres, normals (n, 3); q (n, 6) rad.
+    and p: centres within τd, mean centre-to-plane distance within τp), the nozzle does not
+    sweep (no joint moves more than its τq) and, when ``params.separate_across_surfaces``, no
+    other surface stands between them (the pair is not in ``blocked``, the partition test's
+    cut pairs). centres, normals (n, 3); q (n, 6) rad.
     """
     if len(a) == 0:
         return np.zeros(0, dtype=bool)
     _, d, p, dq = criteria_of(centres, normals, q, a, b, continuous)
-    return (d <= params.tau_d) & (p <= params.tau_p) & np.all(dq <= np.asarray(params.tau_q), axis=1)
+    return _stream_on(a, b, d, p, dq, params, blocked)
+
+
+def _stream_on(a, b, d, p, dq, params: Params, blocked: PairSet | None) -> np.ndarray:
+    on = (d <= params.tau_d) & (p <= params.tau_p) & np.all(dq <= np.asarray(params.tau_q), axis=1)
+    if blocked is not None and params.separate_across_surfaces and len(blocked):
+        on &= ~blocked.contains(a, b)
+    return on
 
 
 def ptp_times(dq: np.ndarray, velocity_limit: np.ndarray, acceleration_limit: np.ndarray) -> np.ndarray:
@@ -161,13 +171,13 @@ def _step_parts(dist: np.ndarray, dq: np.ndarray, on: np.ndarray, rates: Rates
 
 
 def order_step_times(order: np.ndarray, centres: np.ndarray, normals: np.ndarray, q: np.ndarray, params: Params,
-                     rates: Rates, continuous: np.ndarray | None = None) -> np.ndarray:
+                     rates: Rates, continuous: np.ndarray | None = None, blocked: PairSet | None = None) -> np.ndarray:
     """(m - 1,) s of the steps of ``order`` (m,), the stream on wherever `stream_rule` allows."""
     order = np.asarray(order, dtype=np.int64)
     if len(order) < 2:
         return np.zeros(0)
     dist, dq = _steps(order, centres, q, continuous)
-    on = stream_rule(order[:-1], order[1:], centres, normals, q, params, continuous)
+    on = stream_rule(order[:-1], order[1:], centres, normals, q, params, continuous, blocked)
     return step_times(dist, dq, on, rates)
 
 
@@ -212,7 +222,8 @@ def plan_cost(order: np.ndarray, stream_on: np.ndarray, centres: np.ndarray, q: 
 
 
 def step_cost_matrix(ids: np.ndarray, centres: np.ndarray, normals: np.ndarray, q: np.ndarray, params: Params,
-                     rates: Rates, continuous: np.ndarray | None = None, block: int = 512) -> np.ndarray:
+                     rates: Rates, continuous: np.ndarray | None = None, block: int = 512,
+                     blocked: PairSet | None = None) -> np.ndarray:
     """(k, k) s: `step_times` between every two SLDs of ``ids`` (k,), the stream on where
     `stream_rule` allows; symmetric, zero diagonal. A path's summed cost plus one first-disc
     pass is its cycle time. Built in row blocks to bound memory."""
@@ -223,7 +234,7 @@ def step_cost_matrix(ids: np.ndarray, centres: np.ndarray, normals: np.ndarray, 
         rows = ids[start:start + block]
         a, b = np.repeat(rows, k), np.tile(ids, len(rows))
         _, d, p, dq = criteria_of(centres, normals, q, a, b, continuous)
-        on = (d <= params.tau_d) & (p <= params.tau_p) & np.all(dq <= np.asarray(params.tau_q), axis=1)
+        on = _stream_on(a, b, d, p, dq, params, blocked)
         out[start:start + len(rows)] = step_times(d, dq, on, rates).reshape(len(rows), k)
     np.fill_diagonal(out, 0.0)
     return np.maximum(out, out.T)  # both directions cost the same; max guards rounding

@@ -27,7 +27,7 @@ import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
-from sldseg.core.adjacency import adjacency
+from sldseg.core.adjacency import PairSet, adjacency
 from sldseg.core.params import Params
 from sldseg.core.plans.cost import (
     PlanCost,
@@ -202,7 +202,8 @@ def shortest_boustrophedon(centres: np.ndarray, ids: np.ndarray, spacings: tuple
 def plan_blasting(centres: np.ndarray, normals: np.ndarray, q: np.ndarray, labels: np.ndarray, params: Params,
                   velocity_limit: np.ndarray, plan_params: PlanParams = PlanParams(),
                   continuous: np.ndarray | None = None, edges: tuple[np.ndarray, np.ndarray] | None = None,
-                  optimise: bool = True, cancelled: Callable[[], bool] | None = None) -> Plan:
+                  optimise: bool = True, cancelled: Callable[[], bool] | None = None,
+                  blocked: PairSet | None = None) -> Plan:
     """Every plan of the posed SLDs, each costed by the one model.
 
     centres, normals: (n, 3); q: (n, 6) rad; labels: (n,) from ``sldseg.core.segments.clustering``
@@ -211,7 +212,8 @@ def plan_blasting(centres: np.ndarray, normals: np.ndarray, q: np.ndarray, label
     (without them the walk plan is left out). ``optimise=False`` leaves out the two routing
     plans (a τ change then answers in milliseconds; they can follow); ``cancelled``, asked
     while they are searched, stops the search early once it returns True (the caller then
-    discards the plan).
+    discards the plan). ``blocked``: pairs another surface stands between (the partition
+    test's), over which the stream is never on when ``params.separate_across_surfaces``.
     """
     centres = np.asarray(centres, dtype=np.float64)
     normals = np.asarray(normals, dtype=np.float64)
@@ -229,13 +231,13 @@ def plan_blasting(centres: np.ndarray, normals: np.ndarray, q: np.ndarray, label
     spacings = (1.5 * radius, 2.0 * radius) if plan_params.row_spacing is None else (plan_params.row_spacing,)
 
     def make(name: str, order: np.ndarray) -> Schedule:
-        return schedule(name, order, centres, normals, q, params, rates, continuous)
+        return schedule(name, order, centres, normals, q, params, rates, continuous, blocked)
 
     def step(ids: np.ndarray) -> np.ndarray:
-        return step_cost_matrix(ids, centres, normals, q, params, rates, continuous)
+        return step_cost_matrix(ids, centres, normals, q, params, rates, continuous, blocked=blocked)
 
     def path_time(ids: np.ndarray) -> float:
-        return float(order_step_times(ids, centres, normals, q, params, rates, continuous).sum())
+        return float(order_step_times(ids, centres, normals, q, params, rates, continuous, blocked).sum())
 
     n_segments = int(labels.max(initial=-1)) + 1
     isolated = [Run(ISOLATED, np.array([k])) for k in np.flatnonzero(labels == ISOLATED)]
@@ -268,11 +270,11 @@ def plan_blasting(centres: np.ndarray, normals: np.ndarray, q: np.ndarray, label
 
 
 def schedule(name: str, order: np.ndarray, centres: np.ndarray, normals: np.ndarray, q: np.ndarray, params: Params,
-             rates: Rates, continuous: np.ndarray | None = None) -> Schedule:
+             rates: Rates, continuous: np.ndarray | None = None, blocked: PairSet | None = None) -> Schedule:
     """``order`` (m,) as an executable plan: the stream on wherever the stream rule allows."""
     order = np.asarray(order, dtype=np.int64)
     on = np.zeros(len(order), dtype=bool)
-    on[1:] = stream_rule(order[:-1], order[1:], centres, normals, q, params, continuous)
+    on[1:] = stream_rule(order[:-1], order[1:], centres, normals, q, params, continuous, blocked)
     t_s, cost = timed_cost(order, on, centres, q, rates, continuous)
     return Schedule(name=name, order=order, stream_on=on, t_s=t_s, cost=cost)
 
