@@ -98,14 +98,6 @@ def coverage_markdown(summary: dict) -> str:
     return "\n".join(rows)
 
 
-def display_subset(n: int, limit: int) -> np.ndarray | slice:
-    """Which of n cloud points the browser gets: all of them up to ``limit``, else ``limit`` of
-    them chosen at random with a fixed seed (sorted, so a cloud's preview is always the same)."""
-    if n <= limit:
-        return slice(None)
-    return np.sort(np.random.default_rng(0).choice(n, size=limit, replace=False))
-
-
 def disc_rotations(normals: np.ndarray) -> np.ndarray:
     """(m, 4) wxyz quaternions turning +z onto each unit normal."""
     n = np.asarray(normals, dtype=np.float64)

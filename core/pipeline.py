@@ -26,7 +26,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from sldseg.core.adjacency import PairSet
-from sldseg.core.clouds.cloud import Cloud
+from sldseg.core.clouds.cloud import Cloud, thinned
 from sldseg.core.clouds.orient import orient_towards
 from sldseg.core.clouds.sld import SLDs, generate_slds
 from sldseg.core.params import Params
@@ -43,6 +43,14 @@ from sldseg.core.segments.graphs import PairCriteria, combined_edges, pair_crite
 
 #: Params fields that SLD generation depends on; the others only affect graphs.
 SLD_FIELDS = ("radius", "n_min", "min_planarity", "plane_tolerance", "seed_attempts", "seed")
+
+#: Most cloud points the coverage is evaluated at: a seeded random subset of larger clouds
+#: (``thinned``, the same points the app previews), so its shares are estimates there.
+COVERAGE_POINTS = 1_000_000
+
+#: Most cloud points the partition test looks at: a seeded random subset of larger clouds, still
+#: denser than its 8 mm reach (a 5M-point scan of a 3 m × 2 m wall thinned to 1M: 2.4 mm apart).
+BARRIER_POINTS = 1_000_000
 
 Progress = Callable[[str, float], None]
 """Called with a stage name and its completed fraction in [0, 1]."""
@@ -65,7 +73,8 @@ class Result:
     seconds: dict[str, float]
     """Wall time of each stage that ran (cached stages are absent)."""
     coverage: CoverageReport | None = None
-    """Blast coverage of the default plan, when the routing solver's plans were asked for."""
+    """Blast coverage of the default plan, when the routing solver's plans were asked for, over
+    the cloud's points ``thinned(n, COVERAGE_POINTS)`` (all of them up to a million)."""
 
     @property
     def n_segments(self) -> int:
@@ -158,8 +167,10 @@ class Pipeline:
             report("barriers", 0.0)
             t = time.perf_counter()
             env = self.environment
-            criteria = with_barriers(criteria, env.points, slds.centres, slds.normals,
-                                     nozzle_exits(self.robot, poses.q), self.barriers, tree=env.tree)
+            keep = thinned(len(env.points), BARRIER_POINTS)  # the collision model's tree, if all of them
+            points, tree = (env.points, env.tree) if isinstance(keep, slice) else (env.points[keep], None)
+            criteria = with_barriers(criteria, points, slds.centres, slds.normals, nozzle_exits(self.robot, poses.q),
+                                     self.barriers, tree=tree, progress=lambda f: report("barriers", f))
             self._criteria, self._barriers_of = (self._criteria[0], criteria), self.barriers
             seconds["barriers"] = time.perf_counter() - t
 
@@ -186,8 +197,11 @@ class Pipeline:
             chosen = plan.chosen
             waypoints = schedule_waypoints(chosen.order, chosen.t_s, chosen.stream_on, poses.q, labels,
                                            slds.centres, slds.normals)
-            coverage = result_coverage(self.cloud.points, self.cloud.normals, slds.point_labels, slds.centres,
-                                       slds.normals, labels, poses.ok, waypoints, plan.rates)
+            keep = thinned(len(self.cloud.points), COVERAGE_POINTS)
+            normals = None if self.cloud.normals is None else self.cloud.normals[keep]
+            coverage = result_coverage(self.cloud.points[keep], normals, slds.point_labels[keep], slds.centres,
+                                       slds.normals, labels, poses.ok, waypoints, plan.rates,
+                                       progress=lambda f: report("coverage", f))
             seconds["coverage"] = time.perf_counter() - t
         report("done", 1.0)
         result = Result(params=params, slds=slds, poses=poses, criteria=criteria, edges=(i, j), labels=labels,

@@ -7,6 +7,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from sldseg.app import visuals
+from sldseg.core.clouds.cloud import thinned
 from sldseg.core.params import Params
 from sldseg.core.plans.waypoints import Waypoints
 from sldseg.core.segments.clustering import ISOLATED, NO_POSE
@@ -98,10 +99,10 @@ def test_joint_histograms_count_every_pose_once_per_joint():
 
 
 def test_the_browser_gets_a_bounded_seeded_preview_of_big_clouds():
-    assert visuals.display_subset(10, 20) == slice(None)
-    keep = visuals.display_subset(5_000_000, 1_000_000)
+    assert thinned(10, 20) == slice(None)
+    keep = thinned(5_000_000, 1_000_000)
     assert len(keep) == 1_000_000 and len(np.unique(keep)) == 1_000_000 and np.all(np.diff(keep) > 0)
-    assert np.array_equal(keep, visuals.display_subset(5_000_000, 1_000_000))
+    assert np.array_equal(keep, thinned(5_000_000, 1_000_000))
     # Evenly thinned: each tenth of the cloud keeps about a tenth of the preview.
     assert np.allclose(np.histogram(keep, bins=10, range=(0, 5_000_000))[0], 100_000, rtol=0.02)
 

@@ -9,16 +9,18 @@ import viser
 
 from sldseg.app import visuals
 from sldseg.app.session import Published
-from sldseg.core.clouds.cloud import Cloud
+from sldseg.core.clouds.cloud import Cloud, thinned
+from sldseg.core.pipeline import COVERAGE_POINTS
 from sldseg.core.plans.waypoints import Waypoints
 
 if TYPE_CHECKING:
     from sldseg.app.server import App
 
 
-#: Most cloud points sent to the browser: a seeded, evenly thinned preview of larger clouds
-#: (the method always works on every point). A million float32 points are 12 MB per tab.
-MAX_DISPLAY_POINTS = 1_000_000
+#: Most cloud points sent to the browser: a seeded, evenly thinned preview of larger clouds (the
+#: method works on every point, the coverage on as many as this, so a large cloud's preview is
+#: the points its dose is known at). A million float32 points are 12 MB per tab.
+MAX_DISPLAY_POINTS = COVERAGE_POINTS
 
 
 class LayersPanel:
@@ -53,7 +55,8 @@ class LayersPanel:
             c = r.coverage
             summary = c.summary()
             self.legend.content = visuals.dose_legend(summary)
-            return visuals.dose_colors(c.dose[keep] / c.target, c.maintained[keep], summary["under_below"],
+            at = keep if c.n_points == len(published.cloud.points) else slice(None)  # else thinned alike
+            return visuals.dose_colors(c.dose[at] / c.target, c.maintained[at], summary["under_below"],
                                        summary["over_above"])
         if by == "blast dose":
             self.legend.content = "The blast dose follows with the optimised plans…"
@@ -85,7 +88,7 @@ class LayersPanel:
         cloud = published.cloud
         layers = self._handles
         if force_cloud or self._cloud_id != id(cloud) or self.color_by.value != "height":
-            keep = visuals.display_subset(len(cloud.points), MAX_DISPLAY_POINTS)
+            keep = thinned(len(cloud.points), MAX_DISPLAY_POINTS)
             colors = self._cloud_colors(published, keep)
             layers["cloud"] = scene.add_point_cloud("/cloud", cloud.points[keep].astype(np.float32), colors,
                                                     point_size=0.003, precision="float32",
@@ -121,7 +124,7 @@ class LayersPanel:
                 layers.pop(name).remove()
         self._cloud_id = None
         if cloud is not None:
-            points = cloud.points[visuals.display_subset(len(cloud.points), MAX_DISPLAY_POINTS)]
+            points = cloud.points[thinned(len(cloud.points), MAX_DISPLAY_POINTS)]
             layers["cloud"] = scene.add_point_cloud("/cloud", points.astype(np.float32), visuals.height_colors(points),
                                                     point_size=0.003, precision="float32",
                                                     visible=self.show_cloud.value)

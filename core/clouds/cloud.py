@@ -100,6 +100,14 @@ class Cloud:
         return len(self.points)
 
 
+def thinned(n: int, limit: int) -> np.ndarray | slice:
+    """Which of n points a bounded stage uses: all of them up to ``limit``, else ``limit`` of
+    them chosen at random with a fixed seed (sorted, so the same cloud always gives the same)."""
+    if n <= limit:
+        return slice(None)
+    return np.sort(np.random.default_rng(0).choice(n, size=limit, replace=False))
+
+
 def load_cloud(path: str | os.PathLike, n_min: int = 8, radius: float = 0.04, scale: float = 1.0) -> Cloud:
     """Read a point cloud or mesh file (see the module docstring for formats).
 

@@ -82,6 +82,7 @@ each, and a first-disc sweep counts for its disc.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numba
@@ -104,6 +105,8 @@ AREA_RADIUS_PER_MU = 0.5
 CELL_PER_REACH = 0.5
 #: Times may disagree with the rates by this much (s): plan files round nothing, CSVs to 1 µs.
 TIME_TOLERANCE = 2e-6
+#: Pieces of the spot's path integrated between two progress reports.
+PIECES_PER_REPORT = 256
 
 
 class CoverageError(ValueError):
@@ -388,7 +391,8 @@ class CoverageReport:
 
 def plan_coverage(points: np.ndarray, waypoints: Waypoints, point_labels: np.ndarray, sld_labels: np.ndarray,
                   sld_ok: np.ndarray, radius: float, spot_speed: float, first_disc_s: float,
-                  facing_normals: np.ndarray | None = None, params: CoverageParams | None = None) -> CoverageReport:
+                  facing_normals: np.ndarray | None = None, params: CoverageParams | None = None,
+                  progress: Callable[[float], None] | None = None) -> CoverageReport:
     """The coverage report of the plan ``waypoints`` over the cloud ``points`` (n, 3) m.
 
     point_labels (n,): each point's SLD or -1 (``SLDs.point_labels``); sld_labels (m,): each
@@ -428,13 +432,16 @@ def plan_coverage(points: np.ndarray, waypoints: Waypoints, point_labels: np.nda
     point_group = np.where(maintained, sld_group[pl], -1)
     point_owner = np.where(maintained, sld_owner[pl], -1)
 
+    report = progress or (lambda fraction: None)
     area = point_areas(pts, radius)
+    report(0.2)
     weight = area if params.weighting == "area" else np.ones(n)
     path = spot_path(waypoints, radius, first_disc_s, sld_owner[sld_id])
     piece_owner = sld_owner[sld_id[path.waypoint]]
     piece_group = sld_group[sld_id[path.waypoint]]
     dose, deposited, off = _accumulate(pts, _facing(facing_normals, n), path, radius, params, weight,
-                                       point_owner, piece_owner, piece_group, n_seg + 1)
+                                       point_owner, piece_owner, piece_group, n_seg + 1,
+                                       progress=lambda f: report(0.2 + 0.8 * f))
     blasting = np.bincount(piece_group, path.duration, minlength=n_seg + 1)
 
     low, high = (1.0 - params.under_tolerance) * target, params.over_factor * target
@@ -462,18 +469,21 @@ def plan_coverage(points: np.ndarray, waypoints: Waypoints, point_labels: np.nda
 
 def result_coverage(points: np.ndarray, point_normals: np.ndarray | None, point_labels: np.ndarray,
                     sld_centres: np.ndarray, sld_normals: np.ndarray, sld_labels: np.ndarray, sld_ok: np.ndarray,
-                    waypoints: Waypoints, rates: Rates, params: CoverageParams | None = None) -> CoverageReport:
+                    waypoints: Waypoints, rates: Rates, params: CoverageParams | None = None,
+                    progress: Callable[[float], None] | None = None) -> CoverageReport:
     """``plan_coverage`` from a pipeline result's arrays, in one call::
 
         result_coverage(cloud.points, cloud.normals, r.slds.point_labels, r.slds.centres, r.slds.normals,
                         r.labels, r.poses.ok, result_waypoints(r), r.plan.rates)
 
     ``rates`` is the plan's ``cost.Rates`` (μ, spot speed and the first-disc time come from it);
-    the facing normals come from ``facing_normals``.
+    the facing normals come from ``facing_normals``. ``progress(fraction)`` is called after the
+    point areas and after every ``PIECES_PER_REPORT`` pieces of the spot's path; an exception it
+    raises stops the work.
     """
     normals = facing_normals(points, point_normals, point_labels, sld_centres, sld_normals)
     return plan_coverage(points, waypoints, point_labels, sld_labels, sld_ok, rates.radius, rates.spot_speed,
-                         rates.first_disc_s, normals, params)
+                         rates.first_disc_s, normals, params, progress)
 
 
 def facing_normals(points: np.ndarray, point_normals: np.ndarray | None, point_labels: np.ndarray,
@@ -547,8 +557,8 @@ def _count_within(pts, keys, starts, strides, r):
 
 def _accumulate(pts: np.ndarray, normals: np.ndarray | None, path: SpotPath, radius: float, params: CoverageParams,
                 weight: np.ndarray | None = None, point_owner: np.ndarray | None = None,
-                piece_owner: np.ndarray | None = None, piece_group: np.ndarray | None = None, n_groups: int = 0
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                piece_owner: np.ndarray | None = None, piece_group: np.ndarray | None = None, n_groups: int = 0,
+                progress: Callable[[float], None] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Dose (n,) at the points of every piece of ``path``; with groups, also the weighted dose
     each group's pieces deposit (n_groups,) and the part of it off their owners' points."""
     n = len(pts)
@@ -569,18 +579,24 @@ def _accumulate(pts: np.ndarray, normals: np.ndarray | None, path: SpotPath, rad
     none_i = np.zeros(0, dtype=np.int64)
     tracked = n_groups > 0
     sorted_dose = np.zeros(n)
-    _dose_kernel(
-        np.ascontiguousarray(pts[order]),
-        np.ascontiguousarray(normals[order]) if normals is not None else np.zeros((0, 3)),
-        grid.keys, grid.starts, grid.origin, grid.strides, top, cell,
-        np.ascontiguousarray(path.start), np.ascontiguousarray(path.end), np.ascontiguousarray(path.duration),
-        np.ascontiguousarray(path.normal_start), np.ascontiguousarray(path.normal_end),
-        gaussian, sigma, float(radius), reach, float(params.standoff),
-        np.ascontiguousarray(weight[order]) if tracked else np.zeros(0),
-        np.ascontiguousarray(point_owner[order], dtype=np.int64) if tracked else none_i,
-        np.ascontiguousarray(piece_owner, dtype=np.int64) if tracked else none_i,
-        np.ascontiguousarray(piece_group, dtype=np.int64) if tracked else none_i,
-        _ERF_TABLE, sorted_dose, deposited, off)
+    sorted_pts = np.ascontiguousarray(pts[order])
+    sorted_nrm = np.ascontiguousarray(normals[order]) if normals is not None else np.zeros((0, 3))
+    sorted_weight = np.ascontiguousarray(weight[order]) if tracked else np.zeros(0)
+    sorted_owner = np.ascontiguousarray(point_owner[order], dtype=np.int64) if tracked else none_i
+    # Blocks of pieces, the doses added up: the same sums, and a progress report between blocks.
+    for a in range(0, len(path), PIECES_PER_REPORT):
+        b = slice(a, a + PIECES_PER_REPORT)
+        _dose_kernel(
+            sorted_pts, sorted_nrm, grid.keys, grid.starts, grid.origin, grid.strides, top, cell,
+            np.ascontiguousarray(path.start[b]), np.ascontiguousarray(path.end[b]),
+            np.ascontiguousarray(path.duration[b]), np.ascontiguousarray(path.normal_start[b]),
+            np.ascontiguousarray(path.normal_end[b]), gaussian, sigma, float(radius), reach, float(params.standoff),
+            sorted_weight, sorted_owner,
+            np.ascontiguousarray(piece_owner[b], dtype=np.int64) if tracked else none_i,
+            np.ascontiguousarray(piece_group[b], dtype=np.int64) if tracked else none_i,
+            _ERF_TABLE, sorted_dose, deposited, off)
+        if progress is not None:
+            progress(min(1.0, (a + PIECES_PER_REPORT) / len(path)))
     dose[order] = sorted_dose
     return dose, deposited, off
 

@@ -61,6 +61,7 @@ seconds) and is cached by numba like the others.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numba
@@ -68,6 +69,10 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from sldseg.core.params import ParamsError, check_positive
+
+#: Pairs tested between two progress reports, and tree nodes flattened between two.
+PAIRS_PER_REPORT = 100_000
+NODES_PER_REPORT = 100_000
 
 
 @dataclass(frozen=True)
@@ -138,13 +143,15 @@ def sheet_corners(centres: np.ndarray, normals: np.ndarray, nozzles: np.ndarray 
 
 def blocked_pairs(points: np.ndarray, centres: np.ndarray, normals: np.ndarray, nozzles: np.ndarray | None,
                   i: np.ndarray, j: np.ndarray, params: BarrierParams = BarrierParams(),
-                  tree: cKDTree | None = None) -> np.ndarray:
+                  tree: cKDTree | None = None, progress: Callable[[float], None] | None = None) -> np.ndarray:
     """(k,) bool: whether another surface's points stand between SLDs i[k] and j[k].
 
     points: (n, 3) m, the scanned cloud (the SLDs' own surface included: the plane test leaves
     it out). centres, normals: (m, 3) SLDs; nozzles: (m, 3) m nozzle exit of each SLD's pose
     (NaN rows, or None, for none: the lifted spot path alone is tested); i, j: (k,) int pairs.
     ``tree``: a ``cKDTree`` of ``points`` to reuse. See the module docstring for the rule.
+    ``progress(fraction)`` is called while the tree is flattened and after every
+    ``PAIRS_PER_REPORT`` pairs; an exception it raises stops the test.
     """
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     centres = np.asarray(centres, dtype=np.float64)
@@ -153,11 +160,18 @@ def blocked_pairs(points: np.ndarray, centres: np.ndarray, normals: np.ndarray, 
     j = np.asarray(j, dtype=np.int64)
     if len(i) == 0 or len(pts) == 0:
         return np.zeros(len(i), dtype=bool)
-    flat = FlatTree.of(cKDTree(pts) if tree is None else tree)
+    report = progress or (lambda fraction: None)
+    flat = FlatTree.of(cKDTree(pts) if tree is None else tree, progress=lambda f: report(0.5 * f))
     a_i, a_j, e_i, e_j = sheet_corners(centres, normals, nozzles, i, j, params.lift)
-    return _blocked_kernel(flat.points, flat.lo, flat.hi, flat.left, flat.right, flat.start, flat.end, flat.depth,
-                           a_i, a_j, e_i, e_j, centres[i], normals[i], centres[j], normals[j],
-                           float(params.radius), float(params.margin), float(params.leaf * params.radius))
+    out = np.empty(len(i), dtype=bool)
+    for k in range(0, len(i), PAIRS_PER_REPORT):  # blocks of pairs, for the progress reports
+        b = slice(k, k + PAIRS_PER_REPORT)
+        out[b] = _blocked_kernel(flat.points, flat.lo, flat.hi, flat.left, flat.right, flat.start, flat.end,
+                                 flat.depth, a_i[b], a_j[b], e_i[b], e_j[b], centres[i[b]], normals[i[b]],
+                                 centres[j[b]], normals[j[b]], float(params.radius), float(params.margin),
+                                 float(params.leaf * params.radius))
+        report(0.5 + 0.5 * min(1.0, (k + PAIRS_PER_REPORT) / len(i)))
+    return out
 
 
 def sheet_reach(params: BarrierParams = BarrierParams()) -> float:
@@ -184,8 +198,10 @@ class FlatTree:
     depth: int
 
     @classmethod
-    def of(cls, tree: cKDTree) -> FlatTree:
+    def of(cls, tree: cKDTree, progress: Callable[[float], None] | None = None) -> FlatTree:
+        """The tree flattened; ``progress(fraction)`` is called every ``NODES_PER_REPORT`` nodes."""
         nodes = [tree.tree]
+        expected = 2 * max(1, tree.n // max(tree.leafsize, 1))  # about the node count
         left, right, start, end, level = [], [], [], [], [0]
         k = 0
         while k < len(nodes):  # breadth first, so children come after their parent
@@ -201,6 +217,8 @@ class FlatTree:
                 nodes += [node.lesser, node.greater]
                 level += [level[k] + 1, level[k] + 1]
             k += 1
+            if progress is not None and k % NODES_PER_REPORT == 0:
+                progress(min(0.99, k / expected))
         as_int = lambda a: np.asarray(a, dtype=np.int64)  # noqa: E731
         points = np.ascontiguousarray(tree.data[tree.indices], dtype=np.float64)
         left, right, start, end = as_int(left), as_int(right), as_int(start), as_int(end)

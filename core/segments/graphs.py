@@ -12,6 +12,7 @@ computed once per pose set too, which ``combined_edges`` applies when
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numba
@@ -115,14 +116,14 @@ def combined_edges(criteria: PairCriteria, params: Params) -> tuple[np.ndarray, 
 
 def with_barriers(criteria: PairCriteria, points: np.ndarray, centres: np.ndarray, normals: np.ndarray,
                   nozzles: np.ndarray | None, barriers: BarrierParams | None = None,
-                  tree: cKDTree | None = None) -> PairCriteria:
+                  tree: cKDTree | None = None, progress: Callable[[float], None] | None = None) -> PairCriteria:
     """A copy of ``criteria`` with ``blocked`` set for every pair: whether cloud points (n, 3) of
     another surface stand between the two SLDs (centres, normals (m, 3); nozzles (m, 3) the
     nozzle exit of each pose, NaN rows or None for none); ``barriers`` the test's geometry (None:
-    the defaults); ``tree`` a ``cKDTree`` of the points to reuse. Done once per pose set;
-    thresholds and the switch stay a mask."""
+    the defaults); ``tree`` a ``cKDTree`` of the points to reuse; ``progress`` as for
+    ``blocked_pairs``. Done once per pose set; thresholds and the switch stay a mask."""
     blocked = blocked_pairs(points, centres, normals, nozzles, criteria.i, criteria.j, barriers or BarrierParams(),
-                            tree=tree)
+                            tree=tree, progress=progress)
     return replace(criteria, blocked=blocked)
 
 
