@@ -22,8 +22,9 @@ from pathlib import Path
 import numpy as np
 
 from sldseg.core.clouds.cloud import Cloud, load_cloud
+from sldseg.core.clouds.sld import generate_slds
 from sldseg.core.params import Params
-from sldseg.core.pipeline import Pipeline, Result
+from sldseg.core.pipeline import Pipeline, Result, sld_key
 from sldseg.core.robot.environment import Environment
 from sldseg.core.robot.model import Robot
 from sldseg.core.robot.placement import suggest_base
@@ -225,6 +226,8 @@ class Session:
             self.robot.T_world_base = staged.T_world_base
             pipeline = Pipeline(staged.cloud, self.robot, task, pair_radius=self.pair_radius,
                                 environment=staged.environment.result())
+            if staged.slds is not None and staged.slds[0] == sld_key(params) and staged.slds[1].done():
+                pipeline.reuse_slds(params, staged.slds[1].result())
             result = pipeline.run(params, progress=self._reporter(generation), optimise=False)
             self._check(generation)
         except Superseded:
@@ -254,10 +257,10 @@ class Session:
                       base: np.ndarray | None) -> _Staged:
         """The cloud at ``path`` times ``scale``, its collision model and its robot base.
 
-        The file is read and the collision model built on a background thread that a newer
-        request does not stop: the newer job waits for the same result (reporting every quarter
-        of a second, so it takes over at once), and a slider moved while a cloud opens does not
-        make it read the file, build the model or place the robot again.
+        The file is read, the collision model built and the placement's SLDs made on a background
+        thread that a newer request does not stop: the newer job waits for the same result
+        (reporting every 0.1 s, so it takes over at once), and a slider moved while a cloud opens
+        does not make it read the file, build the model or place the robot again.
         """
         report = self._reporter(generation)
         staged = self._staged
@@ -276,11 +279,10 @@ class Session:
         elif staged.T_world_base is None:
             staged.T_world_base = base_pose_for(path) if scale == 1.0 else None
         if staged.T_world_base is None:
-            from sldseg.core.clouds.sld import generate_slds
-
-            report("placing the robot", 0.0)
-            slds = generate_slds(cloud.points, cloud.normals, params,
-                                 progress=lambda f: report("placing the robot", 0.5 * f))
+            key = sld_key(params)
+            if staged.slds is None or staged.slds[0] != key:  # built aside too, and kept for the pipeline
+                staged.slds = (key, self._background.submit(generate_slds, cloud.points, cloud.normals, params))
+            slds = _wait(staged.slds[1], "placing the robot", lambda stage, f: report(stage, 0.5 * f))
             staged.T_world_base, _ = suggest_base(
                 slds.centres, slds.normals, self.robot, environment, task,
                 normals_known=cloud.normals is not None, link_radius=2.0 * params.radius,
@@ -299,6 +301,8 @@ class _Staged:
     """Of the `Cloud`."""
     environment: Future | None = None
     """Of its `Environment`."""
+    slds: tuple[tuple, Future] | None = None
+    """The SLD parameters (``sld_key``) and a future of the `SLDs` the robot was placed by."""
     T_world_base: np.ndarray | None = None
 
     @property
@@ -307,12 +311,12 @@ class _Staged:
 
 
 def _wait(future: Future, stage: str, report: Callable[[str, float], None]):
-    """The future's result, reporting ``stage`` every 0.25 s meanwhile (an exception the report
+    """The future's result, reporting ``stage`` every 0.1 s meanwhile (an exception the report
     raises leaves the future running); the fraction shown grows towards 1 with the wait."""
     started = time.monotonic()
     while True:
         try:
-            return future.result(timeout=0.25)
+            return future.result(timeout=0.1)
         except TimeoutError:
             report(stage, 1.0 - 1.0 / (1.0 + time.monotonic() - started))
 

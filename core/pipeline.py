@@ -112,6 +112,11 @@ class Pipeline:
         self._barriers_of: BarrierParams | None = None
         """The geometry the cached criteria's ``blocked`` was computed with."""
 
+    def reuse_slds(self, params: Params, slds: SLDs) -> None:
+        """Take ``slds``, made by ``generate_slds`` from this cloud with ``params``, as the SLD
+        stage's result (the app places the robot by them before the pipeline runs)."""
+        self._slds = (sld_key(params), slds)
+
     def set_base(self, T_world_base: np.ndarray) -> None:
         """Move the robot's base (4, 4) in the cloud's frame; poses are recomputed next run."""
         self.robot.T_world_base = np.asarray(T_world_base, dtype=np.float64).copy()
@@ -132,7 +137,7 @@ class Pipeline:
         report = progress or (lambda stage, fraction: None)
         seconds: dict[str, float] = {}
 
-        slds_key = tuple(getattr(params, f) for f in SLD_FIELDS)
+        slds_key = sld_key(params)
         if self._slds is None or self._slds[0] != slds_key:
             report("slds", 0.0)
             t = time.perf_counter()
@@ -208,6 +213,11 @@ class Pipeline:
                         plan=plan, seconds=seconds, coverage=coverage)
         self._result = (result_key, result)
         return result
+
+
+def sld_key(params: Params) -> tuple:
+    """The values of the ``SLD_FIELDS`` of ``params``: equal keys give the same SLDs."""
+    return tuple(getattr(params, f) for f in SLD_FIELDS)
 
 
 def facing_base(slds: SLDs, base: np.ndarray) -> SLDs:

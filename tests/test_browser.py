@@ -241,12 +241,15 @@ def test_a_5m_point_cloud_opens_and_a_slider_moved_meanwhile_is_taken_within_2_s
         moved = time.monotonic()
         thumb.press("End")  # μ = 120 mm
         while "μ = 120 mm" not in status.inner_text():
-            assert time.monotonic() - moved < 2.0, f"still {status.inner_text()!r} after 2 s"
+            assert time.monotonic() - moved < 2.0, f"moved during {stage!r}: still {status.inner_text()!r} after 2 s"
             time.sleep(0.05)
         print(f"slider moved during {stage!r}: taken after {time.monotonic() - moved:.2f} s")
         # It ends with the 5M-point cloud's result at the new μ, the view thinned to 1M points.
         tab.locator("text=/5,000,000 points \\(the view shows 1,000,000\\)/").first.wait_for(timeout=180_000)
-        assert re.search(r"\d+ segments", status.inner_text())
+        deadline = time.monotonic() + 180  # then the solver's plans and the coverage
+        while not re.search(r"\d+ segments", status.inner_text()):
+            assert time.monotonic() < deadline, status.inner_text()
+            time.sleep(0.5)
         tab.close()
     log = (out / "server.log").read_text()
     assert "Traceback" not in log

@@ -71,8 +71,8 @@ from scipy.spatial import cKDTree
 from sldseg.core.params import ParamsError, check_positive
 
 #: Pairs tested between two progress reports, and tree nodes flattened between two.
-PAIRS_PER_REPORT = 100_000
-NODES_PER_REPORT = 100_000
+PAIRS_PER_REPORT = 25_000
+NODES_PER_REPORT = 25_000
 
 
 @dataclass(frozen=True)
