@@ -3,7 +3,11 @@
 Scene: a 2,000-SLD girder section in front of the KR16-2 (web 1.3 m ahead, a top flange
 whose underside faces the robot's nozzle, a bottom flange facing up), 100k cloud points,
 all checks on (reach, stream, IK, joint limits, self-collision, octree clearance). One core.
-Prints SLDs/s with and without neighbour seeding and their ratio, plus the bundled real scans.
+Prints SLDs/s with and without neighbour seeding and their ratio; the same girder with a plate
+0.3 m in front of a band of the web hiding about a fifth of the discs ("hidden": those fail,
+environment collision), its rate and the ratio hidden / all-ok (failures should cost at most
+about twice a success); each also with the pre-IK nozzle test switched off (the path before it,
+answers identical) and the after / before ratio; plus the bundled real scans.
 
     .venv/bin/python bench/bench_poses.py
 """
@@ -17,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sldseg.core.robot import poses as poses_mod
 from sldseg.core.robot.environment import Environment
 from sldseg.core.robot.model import Robot, base_pose
 from sldseg.core.robot.poses import SolverParams, select_poses
@@ -51,12 +56,28 @@ def girder(n_points: int = 100_000, n_slds: int = 2000, seed: int = 0):
     return Discs(c, nrm), pts
 
 
-def run(discs, robot, env, seeding: bool, repeats: int = 3):
+def hidden(n_plate: int = 11_000, seed: int = 1):
+    """The girder plus a plate at x = 1.0 m, z in [0.85, 1.05] m, in front of the web: about 22 %
+    of the discs cannot be posed (environment collision), all within reach."""
+    discs, pts = girder()
+    rng = np.random.default_rng(seed)
+    plate = np.c_[np.full(n_plate, 1.0), rng.uniform(-0.8, 0.8, n_plate), rng.uniform(0.85, 1.05, n_plate)]
+    return discs, np.r_[pts, plate + rng.normal(0, 0.001, plate.shape)]
+
+
+def run(discs, robot, env, seeding: bool, repeats: int = 3, early_exits: bool = True):
+    """Best-of-`repeats` SLDs/s. early_exits=False switches off the pre-IK nozzle test (the path before)."""
     best = math.inf
-    for _ in range(repeats):
-        t = time.perf_counter()
-        poses = select_poses(discs, robot, env, solver=SolverParams(neighbour_seeding=seeding))
-        best = min(best, time.perf_counter() - t)
+    prober = poses_mod._nozzle_prober
+    if not early_exits:
+        poses_mod._nozzle_prober = lambda *a, **k: None
+    try:
+        for _ in range(repeats):
+            t = time.perf_counter()
+            poses = select_poses(discs, robot, env, solver=SolverParams(neighbour_seeding=seeding))
+            best = min(best, time.perf_counter() - t)
+    finally:
+        poses_mod._nozzle_prober = prober
     return len(discs.centres) / best, poses
 
 
@@ -73,6 +94,20 @@ def main() -> None:
         print(f"  seeding {'on ' if seeding else 'off'}: {len(discs.centres)} SLDs, "
               f"{rate:7.0f} SLDs/s  {poses.counts()}")
     print(f"  ratio on/off: {rates[True] / rates[False]:.2f}")
+
+    hd, hpts = hidden()
+    henv = Environment(hpts, SolverParams().octree_resolution)
+    ok_before, _ = run(discs, robot, env, True, early_exits=False)
+    h_rate, h_poses = run(hd, robot, henv, True)
+    h_before, h_old = run(hd, robot, henv, True, early_exits=False)
+    same = np.array_equal(h_poses.status, h_old.status) and np.allclose(h_poses.q, h_old.q, atol=1e-9,
+                                                                       equal_nan=True)
+    share = 1 - h_poses.ok.mean()
+    print(f"hidden (girder + plate, {100 * share:.0f} % without a pose): {h_rate:7.0f} SLDs/s  {h_poses.counts()}")
+    print(f"  ratio hidden / all-ok: {h_rate / rates[True]:.2f} (aim >= 0.8); "
+          f"before the early exits {h_before / ok_before:.2f}")
+    print(f"  after / before: girder {rates[True] / ok_before:.2f} ({ok_before:.0f} SLDs/s before), "
+          f"hidden {h_rate / h_before:.2f} ({h_before:.0f} SLDs/s before); same answers: {same}")
 
     from sldseg.core.clouds.cloud import load_cloud
     from sldseg.core.clouds.sld import generate_slds

@@ -29,6 +29,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from enum import IntEnum
 
+import coal
 import numba
 import numpy as np
 import pinocchio as pin
@@ -202,6 +203,7 @@ def select_poses(slds: object, robot: Robot, environment_points: np.ndarray | En
     bfs, nbrs = _solve_order(centres, robot.T_world_base[:3, 3], solver.seed_radius)
     fixed = _fixed_seeds(robot, solver.n_fixed_seeds)
     unclamped = replace(solver.ik, clamp=False)
+    nozzle_hit = _nozzle_prober(robot, env, task, solver.ik)
 
     def search(i: int, found0: list[np.ndarray]) -> None:
         """The full search for SLD i: seeds (solved neighbour, fixed) over the candidate aims."""
@@ -217,6 +219,7 @@ def select_poses(slds: object, robot: Robot, environment_points: np.ndarray | En
         attempts = 0
         first_aims = usable_aims(i, rest=False)
         rest_aims: np.ndarray | None = None
+        doomed: dict[int, bool] = {}  # aim -> nozzle proven in collision whatever the IK finds
         # Trial order: each seed in turn (the neighbour's first) over every usable aim,
         # the first aim first. The other aims' stream test waits until they are needed.
         stop = False
@@ -230,6 +233,13 @@ def select_poses(slds: object, robot: Robot, environment_points: np.ndarray | En
                         stop = True
                         break
                     attempts += 1
+                    if depth == _DEPTH[Status.ENVIRONMENT_COLLISION] and nozzle_hit is not None:
+                        # The deepest failure is already known, so an attempt at an aim where the
+                        # nozzle alone collides can neither succeed nor change the reason: skip its IK.
+                        if c not in doomed:
+                            doomed[c] = nozzle_hit(P[i, c], D[i, c])
+                        if doomed[c]:
+                            continue
                     q0 = seed if seed is not None else aim_seed_joint1(robot, fixed[fixed_idx], Pb[i, c])
                     q, conv, _ = solve_aim(robot, Pb[i, c], Db[i, c], q0, solver.ik)
                     fail = _check(robot, q, conv and _aim_ok(robot, q, centres[i], normals[i], task),
@@ -422,6 +432,68 @@ def _propagated_pose(robot: Robot, q_nb: np.ndarray, centre: np.ndarray, normal:
     q, conv, _ = solve_aim(robot, Pb, Db, q_nb, solver.ik)
     fail = _check(robot, q, conv and _aim_ok(robot, q, centre, normal, task), env, task)
     return None if isinstance(fail, Status) else nearest_turns(fail, q_nb, robot.lower, robot.upper)
+
+
+def _nozzle_prober(robot: Robot, env: Environment, task: TaskParams, ik: IKParams
+                   ) -> Callable[[np.ndarray, np.ndarray], bool] | None:
+    """A test, before any IK, that an aim (nozzle exit P (3,), stream D (3,), world) is doomed to an
+    environment collision, or None when it cannot be had.
+
+    The nozzle's collision shapes that are cylinders, capsules or spheres on the tool frame's
+    stream axis look the same at every roll about the stream, so where they sit is fixed by the
+    aim alone. A converged IK pose puts the tool within the position tolerance and its axis within
+    the direction tolerance of the aim, which moves no point of those shapes by more than
+    `pos_tol + dir_tol * extent`. So if they come within clearance - 2 * that - 0.1 mm of the
+    environment at the ideal aim, every converged pose at that aim fails `environment_collision`
+    (which only asks whether some link is within the clearance): conservative, no false "doomed".
+    """
+    if env.empty or not task.clearance > 0:
+        return None
+    model, data = robot.model, robot.data
+    frame = model.frames[robot.tool_frame_id]
+    pin.forwardKinematics(model, data, robot.home)
+    M_tool = pin.updateFramePlacement(model, data, robot.tool_frame_id)
+    pin.updateGeometryPlacements(model, data, robot.geom_model, robot.geom_data, robot.home)
+    shapes: list[tuple[object, np.ndarray, np.ndarray]] = []
+    extent = 0.0
+    for i in robot.moving_geoms:
+        obj = robot.geom_model.geometryObjects[i]
+        g = obj.geometry
+        if obj.parentJoint != frame.parentJoint or not isinstance(g, (coal.Cylinder, coal.Capsule, coal.Sphere)):
+            continue
+        M = M_tool.actInv(robot.geom_data.oMg[i])  # shape placement in the tool frame
+        R, t = np.array(M.rotation), np.array(M.translation)
+        if abs(t[0]) > 1e-9 or abs(t[1]) > 1e-9:
+            continue
+        if isinstance(g, coal.Sphere):
+            reach = abs(t[2]) + g.radius
+        else:
+            if abs(abs(R[2, 2]) - 1.0) > 1e-12:
+                continue
+            reach = abs(t[2]) + math.hypot(g.radius, g.halfLength) + (g.radius if isinstance(g, coal.Capsule) else 0.0)
+        extent = max(extent, reach)
+        shapes.append((g, R, t))
+    margin = task.clearance - 2.0 * (ik.position_tolerance + ik.direction_tolerance * extent) - 1e-4
+    if not shapes or margin <= 0:
+        return None
+    shapes.sort(key=lambda s: abs(s[2][2]))  # nearest the exit (and the surface) first: fails fastest
+    req = coal.CollisionRequest()
+    req.security_margin = float(margin)
+    req.num_max_contacts = 1
+    res = coal.CollisionResult()
+
+    def hit(P: np.ndarray, D: np.ndarray) -> bool:
+        z = np.asarray(D, dtype=np.float64)
+        x = np.cross(z, [0.0, 0.0, 1.0] if abs(z[2]) < 0.9 else [1.0, 0.0, 0.0])
+        x /= np.linalg.norm(x)
+        R_wt = np.column_stack([x, np.cross(z, x), z])  # any roll: the shapes do not see it
+        for g, R, t in shapes:
+            res.clear()
+            if coal.collide(g, coal.Transform3s(R_wt @ R, R_wt @ t + P), env.octree, env.identity, req, res):
+                return True
+        return False
+
+    return hit
 
 
 def _nearest_equivalent(robot: Robot, q: np.ndarray, ref: np.ndarray, env: Environment,
