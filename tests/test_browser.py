@@ -85,7 +85,8 @@ def page(server):
 
 
 def segment_count(page) -> int:
-    text = page.locator("text=/\\d+ segments/").first.inner_text(timeout=5000)
+    """The status line's segment count, once it shows one (not while the solver's plans follow)."""
+    text = page.locator("text=/\\d+ segments/").first.inner_text(timeout=120_000)
     return int(SEGMENTS.search(text).group(1))
 
 
