@@ -91,12 +91,12 @@ def main() -> None:
     crit = pair_criteria(centres, normals, q, 0.3)
     tweaked = Params(tau_d=0.15, tau_p=0.03)
     t_re, labels = best_of(20, lambda: cluster(crit.n, *combined_edges(crit, tweaked)))
-    t_plan, _ = best_of(5, lambda: plan_blasting(centres, q, labels, PARAMS.radius))
+    t_plan, _ = best_of(5, lambda: plan_blasting(centres, normals, q, labels, PARAMS, np.full(6, 3.0), optimise=False))
     t_fresh, _ = best_of(5, lambda: cluster(len(centres),
                                             *combined_edges(pair_criteria(centres, normals, q, 0.15), tweaked)))
     print(f"re-threshold {len(centres)} SLDs with cached pairs and re-cluster: {t_re * 1000:.1f} ms "
           f"(rebuilding the pairs too: {t_fresh * 1000:.1f} ms, ratio {t_fresh / t_re:.1f}); "
-          f"the plan after it: {t_plan * 1000:.1f} ms")
+          f"the fast plans after it (velocity limits 3 rad/s): {t_plan * 1000:.1f} ms")
 
 
 if __name__ == "__main__":
