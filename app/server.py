@@ -117,7 +117,7 @@ class App:
             return
         self.progress.visible = True
         self.progress.value = float(np.clip(100.0 * fraction, 0.0, 100.0))
-        job = self.session.running if hasattr(self, "session") else None
+        job = self.session.running
         detail = f" at μ = {job.params.radius * 1000:.0f} mm" if job is not None and job.params is not None else ""
         self.status.content = f"Working: **{stage}**{detail}…"
 

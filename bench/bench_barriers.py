@@ -19,6 +19,7 @@ import argparse
 import time
 
 import numpy as np
+from bench_graphs import corrugated_sheet  # run as a script, bench/ is on the path
 from scipy.spatial import cKDTree
 
 from sldseg.core.bundled import bundled
@@ -34,18 +35,12 @@ from sldseg.core.segments.graphs import pair_criteria
 from sldseg.core.simulation.scenes import make_scene
 
 PARAMS = Params()
-POINTS_PER_SLD = 16.1  # measured on the corrugated sheet of bench_sld at 1 cm spacing
 RADII = (0.2, 0.5)
 
 
 def ribbed_sheet(n_slds: int, seed: int = 0):
     """Points, SLD centres and normals, and nozzle exits of a ~n_slds-SLD sheet with ribs."""
-    rng = np.random.default_rng(seed)
-    n = int(n_slds * POINTS_PER_SLD)
-    side = np.sqrt(n / 10_000.0)
-    xy = rng.uniform(0.0, side, (n, 2))
-    z = 0.05 * np.sin(2.0 * np.pi * xy[:, 0] / 0.3) + rng.normal(0.0, 0.002, n)
-    sheet = np.c_[xy, z]
+    sheet, side = corrugated_sheet(n_slds, np.random.default_rng(seed))
     ribs = []
     for x in np.arange(0.6, side, 1.2):  # 0.15 m tall, 10 mm thick, across the sheet along y
         y, h = np.meshgrid(np.arange(0.0, side, 0.01), np.arange(0.0, 0.15, 0.01))

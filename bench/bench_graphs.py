@@ -29,13 +29,20 @@ PARAMS = Params()
 POINTS_PER_SLD = 16.1  # measured on the corrugated sheet of bench_sld at 1 cm spacing
 
 
-def sld_set(n_slds: int, seed: int = 0):
-    rng = np.random.default_rng(seed)
+def corrugated_sheet(n_slds: int, rng: np.random.Generator) -> tuple[np.ndarray, float]:
+    """(n, 3) points of a square corrugated sheet (1 cm spacing, 0.3 m pitch) that gives about
+    n_slds SLDs at Table 1's μ, drawn from ``rng``, and its side (m)."""
     n = int(n_slds * POINTS_PER_SLD)
     side = np.sqrt(n / 10_000.0)
     xy = rng.uniform(0.0, side, (n, 2))
     z = 0.05 * np.sin(2.0 * np.pi * xy[:, 0] / 0.3) + rng.normal(0.0, 0.002, n)
-    slds = generate_slds(np.c_[xy, z], None, PARAMS)
+    return np.c_[xy, z], side
+
+
+def sld_set(n_slds: int, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    points, side = corrugated_sheet(n_slds, rng)
+    slds = generate_slds(points, None, PARAMS)
     c = slds.centres
     q = np.c_[c[:, 0] / side, c[:, 1] / side, c[:, 2] * 4, np.sin(c[:, 0]), np.cos(c[:, 1]), c[:, 0] * 0.1]
     return slds.centres, slds.normals, q + rng.normal(0.0, 0.01, q.shape)

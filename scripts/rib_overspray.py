@@ -26,18 +26,11 @@ from sldseg.core.pipeline import Pipeline
 from sldseg.core.plans.coverage import blast_dose, facing_normals, point_areas
 from sldseg.core.plans.waypoints import Waypoints, schedule_waypoints
 from sldseg.core.robot.model import Robot
-from sldseg.core.simulation.scan import read_ply_labels
+from sldseg.core.simulation.scan import read_ply_labels, sld_parts
 from sldseg.core.simulation.scenes import PARTS, make_scene
 
 PARTIAL = 0.1
 """A rib point counts as blasted in part from this fraction of the target dose."""
-
-
-def sld_parts(point_labels: np.ndarray, part: np.ndarray, m: int) -> np.ndarray:
-    """(m,) the most common ground-truth part among each SLD's registered points."""
-    used = point_labels >= 0
-    counts = np.bincount(point_labels[used] * len(PARTS) + part[used], minlength=m * len(PARTS))
-    return counts.reshape(m, len(PARTS)).argmax(axis=1)
 
 
 def subset(w: Waypoints, keep: np.ndarray) -> Waypoints:

@@ -22,7 +22,7 @@ from sldseg.core.plans.cost import stream_rule
 from sldseg.core.robot.model import Robot, base_pose
 from sldseg.core.segments.barriers import BarrierParams, blocked_pairs, sheet_reach
 from sldseg.core.segments.graphs import combined_mask
-from sldseg.core.simulation.scan import read_ply_labels
+from sldseg.core.simulation.scan import read_ply_labels, sld_parts
 from sldseg.core.simulation.scenes import PARTS, make_scene
 from tests import surfaces
 
@@ -270,13 +270,6 @@ def test_the_fast_test_agrees_with_a_dense_brute_force():
 
 
 # ------------------------------------------------------------------- the bundled girder
-
-
-def sld_parts(point_labels: np.ndarray, part: np.ndarray, m: int) -> np.ndarray:
-    """(m,) the most common ground-truth part among each SLD's registered points."""
-    used = point_labels >= 0
-    counts = np.bincount(point_labels[used] * len(PARTS) + part[used], minlength=m * len(PARTS))
-    return counts.reshape(m, len(PARTS)).argmax(axis=1)
 
 
 def test_the_girder_web_is_cut_at_its_ribs():

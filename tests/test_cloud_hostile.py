@@ -19,6 +19,7 @@ from sldseg.core.clouds.cloud import CloudError, load_cloud
 from sldseg.core.clouds.hints import sparse_result_hint
 from sldseg.core.clouds.sld import SLDError, generate_slds
 from sldseg.core.params import Params
+from tests.test_cloud import write_stl
 
 MB = 1024**2
 
@@ -195,14 +196,6 @@ def box_mesh(size=(1.0, 1.0, 0.01)) -> tuple[np.ndarray, np.ndarray]:
     quads = [(0, 2, 6, 4), (1, 5, 7, 3), (0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6)]  # corner 4x + 2y + z
     tris = [t for a, b, c, d in quads for t in ((a, b, c), (a, c, d))]
     return corners, np.array(tris)
-
-
-def write_stl(path: Path, verts, tris) -> Path:
-    with open(path, "wb") as f:
-        f.write(b"plate".ljust(80, b" ") + struct.pack("<I", len(tris)))
-        for t in tris:
-            f.write(struct.pack("<12fH", 0.0, 0.0, 0.0, *verts[t].ravel(), 0))
-    return path
 
 
 def test_cad_plate_stl_is_sampled_on_both_faces(tmp_path):

@@ -158,7 +158,8 @@ def test_a_cloud_that_loads_but_cannot_be_computed_keeps_the_session_working(ses
 
 
 def test_a_mesh_is_sampled_again_when_mu_changes_and_keeps_its_base(tmp_path):
-    from tests.test_cloud_hostile import box_mesh, write_stl
+    from tests.test_cloud import write_stl
+    from tests.test_cloud_hostile import box_mesh
 
     verts, tris = box_mesh()
     plate = write_stl(tmp_path / "plate.stl", verts + [1.0, 0.0, 0.5], tris)

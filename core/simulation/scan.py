@@ -351,3 +351,11 @@ def read_ply_labels(path: str | Path) -> dict[str, np.ndarray]:
     dtype = [(name, {"float": "<f4", "uchar": "u1"}[t]) for t, name in props]
     rec = np.fromfile(path, dtype=dtype, count=count[0], offset=start)
     return {"part": rec["part"].astype(np.int64), "maintain": rec["maintain"].astype(bool)}
+
+
+def sld_parts(point_labels: np.ndarray, part: np.ndarray, m: int) -> np.ndarray:
+    """(m,) the most common ground-truth part (index into ``PARTS``) among each of m SLDs'
+    registered points; point_labels (n,) SLD of each point or -1, part (n,) from ``read_ply_labels``."""
+    used = point_labels >= 0
+    counts = np.bincount(point_labels[used] * len(PARTS) + part[used], minlength=m * len(PARTS))
+    return counts.reshape(m, len(PARTS)).argmax(axis=1)
