@@ -79,3 +79,24 @@ class Environment:
         hit = np.isfinite(d).reshape(m, n_max)
         hit &= (length > t0)[:, None]
         return hit.any(axis=1)
+
+    def segment_blocked(self, start: np.ndarray, end: np.ndarray, radius: float, ignore_radius: float) -> bool:
+        """`segments_blocked` for one segment start (3,) -> end (3,) m, the same samples without
+        the batch's array overhead (a third of the time of a batch of one)."""
+        if self.tree is None:
+            return False
+        vec = start - end
+        length = math.sqrt(vec @ vec)
+        t0 = ignore_radius + radius
+        if not length > t0:
+            return False
+        usable = length - t0
+        unit = vec / max(length, 1e-12)
+        reach = radius * math.sqrt(1.0 + 1.0 / 16.0)
+        # One ball holding every sample's: nothing in it (the common case) means nothing in theirs.
+        d, _ = self.tree.query(end + (t0 + 0.5 * usable) * unit, k=1, distance_upper_bound=0.5 * usable + reach)
+        if not math.isfinite(d):
+            return False
+        t = t0 + usable * np.linspace(0.0, 1.0, math.ceil(usable / (0.5 * radius)) + 1)
+        d, _ = self.tree.query(end + t[:, None] * unit, k=1, distance_upper_bound=reach)
+        return bool(np.isfinite(d).any())

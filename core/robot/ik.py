@@ -148,16 +148,20 @@ def aim_seed_joint1(robot: Robot, q: np.ndarray, p_target: np.ndarray) -> np.nda
     pin.forwardKinematics(model, data, q)
     M = pin.updateFramePlacement(model, data, robot.tool_frame_id)
     o1 = data.oMi[1]
-    axis = o1.rotation @ robot.joint_axes[0]
-    c = o1.translation
-
-    def flat(v: np.ndarray) -> np.ndarray:
-        v = v - c
-        return v - (v @ axis) * axis
-
-    a, b = flat(M.translation), flat(p_target)
-    if np.linalg.norm(a) < 1e-6 or np.linalg.norm(b) < 1e-6:
-        return q
-    ang = math.atan2(np.cross(a, b) @ axis, a @ b)
+    axis = o1.rotation @ robot.joint_axes[0]  # the same at every q[0]: it turns about itself
+    ang = _azimuth_to(M.translation, np.asarray(p_target, dtype=np.float64), o1.translation, axis)
     q[0] += ang
     return q
+
+
+@numba.njit(cache=True)
+def _azimuth_to(a, b, c, axis):
+    """Angle (rad) about `axis` through c from point a's azimuth to point b's; 0 if either is on it."""
+    a = a - c
+    b = b - c
+    a = a - (a @ axis) * axis
+    b = b - (b @ axis) * axis
+    if math.sqrt(a @ a) < 1e-6 or math.sqrt(b @ b) < 1e-6:
+        return 0.0
+    cross = np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+    return math.atan2(cross @ axis, a @ b)

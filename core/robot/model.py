@@ -14,6 +14,7 @@ from __future__ import annotations
 import hashlib
 import math
 import re
+import weakref
 from pathlib import Path
 
 import coal
@@ -161,6 +162,10 @@ class Robot:
         self.geom_data = pin.GeometryData(geom)
         self._env_requests: dict[float, coal.CollisionRequest] = {}
         self._env_result = coal.CollisionResult()
+        # Per environment and margin: the moving geometry and the octree in one pinocchio
+        # GeometryModel, so a clearance check is one C++ call (4x faster than a coal call per link).
+        self._env_models: weakref.WeakKeyDictionary[Environment, dict[float, _EnvironmentModel]] = \
+            weakref.WeakKeyDictionary()
 
     @classmethod
     def default(cls, T_world_base: np.ndarray | None = None) -> Robot:
@@ -223,8 +228,13 @@ class Robot:
 
     def environment_collision(self, q: np.ndarray, env: Environment, margin: float) -> bool:
         """Whether a moving link or the nozzle comes closer than `margin` (m) to `env`."""
-        # Nozzle and wrist first: they are closest to the surface and fail most often.
-        return self._collides(q, env, margin, reversed(self.moving_geoms))
+        if env.empty:
+            return False
+        models = self._env_models.setdefault(env, {})
+        em = models.get(margin)
+        if em is None:
+            em = models[margin] = _EnvironmentModel(self, env, margin)
+        return em.collides(self, np.asarray(q, dtype=np.float64))
 
     def base_collision(self, env: Environment, margin: float = 0.0) -> bool:
         """Whether the fixed base (geometry on no joint) comes closer than `margin` (m) to `env`:
@@ -253,6 +263,30 @@ class Robot:
             if coal.collide(objs[i].geometry, T, env.octree, env.identity, req, res):
                 return True
         return False
+
+
+class _EnvironmentModel:
+    """The robot's moving geometry (nozzle and wrist first: they fail most often) paired with the
+    environment octree, which sits at T_base_world on the universe joint."""
+
+    def __init__(self, robot: Robot, env: Environment, margin: float) -> None:
+        gm = pin.GeometryModel()
+        for i in reversed(robot.moving_geoms):
+            gm.addGeometryObject(pin.GeometryObject(robot.geom_model.geometryObjects[i]))
+        self.octree_id = gm.addGeometryObject(
+            pin.GeometryObject("environment", 0, 0, pin.SE3(robot.T_base_world), env.octree))
+        for i in range(self.octree_id):
+            gm.addCollisionPair(pin.CollisionPair(i, self.octree_id))
+        self.geom_model, self.geom_data = gm, pin.GeometryData(gm)
+        for request in self.geom_data.collisionRequests:
+            request.security_margin = float(margin)
+        self.T_world_base = robot.T_world_base.copy()
+
+    def collides(self, robot: Robot, q: np.ndarray) -> bool:
+        if not np.array_equal(robot.T_world_base, self.T_world_base):  # the robot was moved
+            self.geom_model.geometryObjects[self.octree_id].placement = pin.SE3(robot.T_base_world)
+            self.T_world_base = robot.T_world_base.copy()
+        return bool(pin.computeCollisions(robot.model, robot.data, self.geom_model, self.geom_data, q, True))
 
 
 def _excluded_pairs(model: pin.Model, geom: pin.GeometryModel, home: np.ndarray,

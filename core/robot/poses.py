@@ -72,6 +72,9 @@ STATUS_NAMES: tuple[str, ...] = tuple(s.name.lower() for s in Status)
 # Depth of each failure in the check pipeline: a deeper failure is the more telling one.
 _DEPTH = {Status.OUT_OF_REACH: 1, Status.STREAM_BLOCKED: 2, Status.JOINT_LIMITS: 3,
           Status.SELF_COLLISION: 4, Status.ENVIRONMENT_COLLISION: 5}
+# Plain ints for the per-SLD loops: an Enum member lookup costs a microsecond each in Python 3.11.
+_OK = int(Status.OK)
+_ENV_DEPTH = _DEPTH[Status.ENVIRONMENT_COLLISION]
 
 
 @dataclass(frozen=True)
@@ -180,7 +183,8 @@ def select_poses(slds: object, robot: Robot, environment_points: np.ndarray | En
     R_bw, t_bw = robot.T_base_world[:3, :3], robot.T_base_world[:3, 3]
     Pb = P @ R_bw.T + t_bw
     Db = D @ R_bw.T
-    reach = _reach_ok(robot, Pb, Db)
+    reach_bound = _ReachBound(robot)
+    reach = reach_bound(Pb, Db)
     # Stream test: batched for the first reachable aim of every SLD now, for the other aims
     # of an SLD only when its earlier aims fail (most SLDs never need them).
     first = np.argmax(reach, axis=1)
@@ -204,12 +208,13 @@ def select_poses(slds: object, robot: Robot, environment_points: np.ndarray | En
     fixed = _fixed_seeds(robot, solver.n_fixed_seeds)
     unclamped = replace(solver.ik, clamp=False)
     nozzle_hit = _nozzle_prober(robot, env, task, solver.ik)
+    aiming = _Aiming(robot, env, task, solver, reach_bound, nozzle_hit)
 
     def search(i: int, found0: list[np.ndarray]) -> None:
         """The full search for SLD i: seeds (solved neighbour, fixed) over the candidate aims."""
         seeds: list[np.ndarray | None] = []
         if solver.neighbour_seeding:
-            nb = next((j for j in nbrs[i] if j < m and status[j] == Status.OK), None)
+            nb = next((j for j in nbrs[i] if j < m and status[j] == _OK), None)
             if nb is not None:
                 seeds.append(q_out[nb, 0])
         seeds += [None] * len(fixed)  # fixed seeds, joint 1 re-aimed per candidate
@@ -233,7 +238,7 @@ def select_poses(slds: object, robot: Robot, environment_points: np.ndarray | En
                         stop = True
                         break
                     attempts += 1
-                    if depth == _DEPTH[Status.ENVIRONMENT_COLLISION] and nozzle_hit is not None:
+                    if depth == _ENV_DEPTH and nozzle_hit is not None:
                         # The deepest failure is already known, so an attempt at an aim where the
                         # nozzle alone collides can neither succeed nor change the reason: skip its IK.
                         if c not in doomed:
@@ -243,7 +248,7 @@ def select_poses(slds: object, robot: Robot, environment_points: np.ndarray | En
                     q0 = seed if seed is not None else aim_seed_joint1(robot, fixed[fixed_idx], Pb[i, c])
                     q, conv, _ = solve_aim(robot, Pb[i, c], Db[i, c], q0, solver.ik)
                     fail = _check(robot, q, conv and _aim_ok(robot, q, centres[i], normals[i], task),
-                                  env, task)
+                                  env, task, only_success=depth == _ENV_DEPTH)
                     if isinstance(fail, Status):
                         if _DEPTH[fail] > depth:
                             depth, worst = _DEPTH[fail], fail
@@ -265,7 +270,7 @@ def select_poses(slds: object, robot: Robot, environment_points: np.ndarray | En
             status[i] = Status.OK
             q_out[i, :len(found)] = found
             if solver.neighbour_seeding and not found0:
-                solved = [j for j in nbrs[i] if j < m and status[j] == Status.OK and j != i]
+                solved = [j for j in nbrs[i] if j < m and status[j] == _OK and j != i]
                 if solved:
                     q_out[i, 0] = _nearest_equivalent(robot, q_out[i, 0], q_out[solved, 0], env, task)
             return
@@ -298,14 +303,14 @@ def select_poses(slds: object, robot: Robot, environment_points: np.ndarray | En
         for j in nbrs[i]:
             if tries[i] >= solver.max_propagations:
                 break
-            if j < m and status[j] == Status.OK and j not in tried[i]:
+            if j < m and status[j] == _OK and j not in tried[i]:
                 tried[i].add(j)
                 tries[i] += 1
                 if preferred is not None:
-                    q = _propagated_pose(robot, q_out[j, 0], centres[i], normals[i], env, task, solver, preferred[i])
+                    q = aiming.propagated(q_out[j, 0], centres[i], normals[i], preferred[i])
                     if q is not None:
                         return q
-                q = _propagated_pose(robot, q_out[j, 0], centres[i], normals[i], env, task, solver)
+                q = aiming.propagated(q_out[j, 0], centres[i], normals[i])
                 if q is not None:
                     return q
         return None
@@ -329,7 +334,7 @@ def select_poses(slds: object, robot: Robot, environment_points: np.ndarray | En
         n_done += 1
         if progress is not None and n_done % 64 == 0:
             progress(n_done / m)
-        if status[i] == Status.OK:
+        if status[i] == _OK:
             queue.extend(j for j in nbrs[i] if j < m and not done[j])
 
     while n_done < m:
@@ -361,8 +366,8 @@ def select_poses(slds: object, robot: Robot, environment_points: np.ndarray | En
             for j in nbrs[i]:
                 if len(sources) > solver.smoothing_propagations:
                     break
-                if j < m and status[j] == Status.OK and np.abs(q_out[j, 0] - q_out[i, 0]).max() > solver.jump:
-                    q = _propagated_pose(robot, q_out[j, 0], centres[i], normals[i], env, task, solver)
+                if j < m and status[j] == _OK and np.abs(q_out[j, 0] - q_out[i, 0]).max() > solver.jump:
+                    q = aiming.propagated(q_out[j, 0], centres[i], normals[i])
                     if q is not None:
                         sources.append(q)
             for q in sources:
@@ -410,28 +415,48 @@ def _aim_ok(robot: Robot, q: np.ndarray, centre: np.ndarray, normal: np.ndarray,
             and np.linalg.norm(v - s * z) <= task.aim_tolerance)
 
 
-def _propagated_pose(robot: Robot, q_nb: np.ndarray, centre: np.ndarray, normal: np.ndarray,
-                     env: Environment, task: TaskParams, solver: SolverParams,
-                     stream: np.ndarray | None = None) -> np.ndarray | None:
-    """A valid pose (6,) for the SLD aimed like the neighbour's pose q_nb (6,) (its stand-off, and its
-    stream unless `stream` (3,) is given), seeded from q_nb, or None."""
-    T = robot.fk(q_nb)
-    inset = min(1e-3, (task.standoff_max - task.standoff_min) / 4)
-    s = float(np.clip((centre - T[:3, 3]) @ T[:3, 2], task.standoff_min + inset, task.standoff_max - inset))
-    # 1 mrad inside the cone, so the IK's direction tolerance cannot land outside it.
-    if stream is None:
-        P, D = propagated_aim(T[:3, 2], s, centre, normal, max(task.max_angle - 1e-3, 0.0), solver.aim_relax)
-    else:
-        P, D = centre - s * stream, stream
-    R_bw, t_bw = robot.T_base_world[:3, :3], robot.T_base_world[:3, 3]
-    Pb, Db = R_bw @ P + t_bw, R_bw @ D
-    if not _reach_ok(robot, Pb[None, None], Db[None, None])[0, 0]:
-        return None
-    if env.segments_blocked(P[None], centre[None], task.stream_radius, task.stream_ignore_radius)[0]:
-        return None
-    q, conv, _ = solve_aim(robot, Pb, Db, q_nb, solver.ik)
-    fail = _check(robot, q, conv and _aim_ok(robot, q, centre, normal, task), env, task)
-    return None if isinstance(fail, Status) else nearest_turns(fail, q_nb, robot.lower, robot.upper)
+@dataclass(frozen=True)
+class _Aiming:
+    """What a propagated aim needs, taken once per `select_poses` call."""
+
+    robot: Robot
+    env: Environment
+    task: TaskParams
+    solver: SolverParams
+    reach: _ReachBound
+    nozzle_hit: Callable[[np.ndarray, np.ndarray], bool] | None
+    R_bw: np.ndarray = field(init=False)
+    t_bw: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        T = self.robot.T_base_world
+        object.__setattr__(self, "R_bw", T[:3, :3].copy())
+        object.__setattr__(self, "t_bw", T[:3, 3].copy())
+
+    def propagated(self, q_nb: np.ndarray, centre: np.ndarray, normal: np.ndarray,
+                   stream: np.ndarray | None = None) -> np.ndarray | None:
+        """A valid pose (6,) for the SLD aimed like the neighbour's pose q_nb (6,) (its stand-off, and
+        its stream unless `stream` (3,) is given), seeded from q_nb, or None."""
+        robot, task, env = self.robot, self.task, self.env
+        T = robot.fk(q_nb)
+        inset = min(1e-3, (task.standoff_max - task.standoff_min) / 4)
+        s = float(np.clip((centre - T[:3, 3]) @ T[:3, 2], task.standoff_min + inset, task.standoff_max - inset))
+        # 1 mrad inside the cone, so the IK's direction tolerance cannot land outside it.
+        if stream is None:
+            P, D = propagated_aim(T[:3, 2], s, centre, normal, max(task.max_angle - 1e-3, 0.0),
+                                  self.solver.aim_relax)
+        else:
+            P, D = centre - s * stream, stream
+        Pb, Db = self.R_bw @ P + self.t_bw, self.R_bw @ D
+        if not self.reach.one(Pb, Db):
+            return None
+        if env.segment_blocked(P, centre, task.stream_radius, task.stream_ignore_radius):
+            return None
+        if self.nozzle_hit is not None and self.nozzle_hit(P, D):
+            return None  # every converged pose would fail the clearance check: no IK needed
+        q, conv, _ = solve_aim(robot, Pb, Db, q_nb, self.solver.ik)
+        fail = _check(robot, q, conv and _aim_ok(robot, q, centre, normal, task), env, task, only_success=True)
+        return None if isinstance(fail, Status) else nearest_turns(fail, q_nb, robot.lower, robot.upper)
 
 
 def _nozzle_prober(robot: Robot, env: Environment, task: TaskParams, ik: IKParams
@@ -472,24 +497,29 @@ def _nozzle_prober(robot: Robot, env: Environment, task: TaskParams, ik: IKParam
                 continue
             reach = abs(t[2]) + math.hypot(g.radius, g.halfLength) + (g.radius if isinstance(g, coal.Capsule) else 0.0)
         extent = max(extent, reach)
-        shapes.append((g, R, t))
+        shapes.append((g, None if np.array_equal(R, np.eye(3)) else R, float(t[2])))
     margin = task.clearance - 2.0 * (ik.position_tolerance + ik.direction_tolerance * extent) - 1e-4
     if not shapes or margin <= 0:
         return None
-    shapes.sort(key=lambda s: abs(s[2][2]))  # nearest the exit (and the surface) first: fails fastest
+    shapes.sort(key=lambda s: abs(s[2]))  # nearest the exit (and the surface) first: fails fastest
     req = coal.CollisionRequest()
     req.security_margin = float(margin)
     req.num_max_contacts = 1
     res = coal.CollisionResult()
 
     def hit(P: np.ndarray, D: np.ndarray) -> bool:
-        z = np.asarray(D, dtype=np.float64)
-        x = np.cross(z, [0.0, 0.0, 1.0] if abs(z[2]) < 0.9 else [1.0, 0.0, 0.0])
-        x /= np.linalg.norm(x)
-        R_wt = np.column_stack([x, np.cross(z, x), z])  # any roll: the shapes do not see it
-        for g, R, t in shapes:
+        zx, zy, zz = float(D[0]), float(D[1]), float(D[2])
+        x = (zy, -zx, 0.0) if abs(zz) < 0.9 else (0.0, zz, -zy)  # z x e_z, or z x e_x near vertical
+        n = math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
+        x0, x1, x2 = x[0] / n, x[1] / n, x[2] / n
+        # Any roll about z: the shapes do not see it.
+        R_wt = np.array([[x0, zy * x2 - zz * x1, zx],
+                         [x1, zz * x0 - zx * x2, zy],
+                         [x2, zx * x1 - zy * x0, zz]])
+        for g, R, tz in shapes:  # shape placed at R_wt R, P + tz D (it sits on the stream axis)
             res.clear()
-            if coal.collide(g, coal.Transform3s(R_wt @ R, R_wt @ t + P), env.octree, env.identity, req, res):
+            M = coal.Transform3s(R_wt if R is None else R_wt @ R, P + tz * D)
+            if coal.collide(g, M, env.octree, env.identity, req, res):
                 return True
         return False
 
@@ -509,16 +539,22 @@ def _nearest_equivalent(robot: Robot, q: np.ndarray, ref: np.ndarray, env: Envir
 
 
 def _check(robot: Robot, q: np.ndarray, converged: bool, env: Environment,
-           task: TaskParams) -> Status | np.ndarray:
-    """The failing stage of an IK result, or the result wrapped into the joint limits."""
+           task: TaskParams, only_success: bool = False) -> Status | np.ndarray:
+    """The failing stage of an IK result, or the result wrapped into the joint limits.
+
+    only_success: the caller needs no failure reason (it has the deepest one already, or
+    keeps none), so the environment, which fails most, is checked before the self-collision.
+    """
     if not converged:
         return Status.OUT_OF_REACH
     qw = robot.into_limits(q)
     if qw is None:
         return Status.JOINT_LIMITS
+    if only_success and robot.environment_collision(qw, env, task.clearance):
+        return Status.ENVIRONMENT_COLLISION
     if robot.self_collision(qw):
         return Status.SELF_COLLISION
-    if robot.environment_collision(qw, env, task.clearance):
+    if not only_success and robot.environment_collision(qw, env, task.clearance):
         return Status.ENVIRONMENT_COLLISION
     return qw
 
@@ -571,33 +607,48 @@ def _candidate_aims(centres: np.ndarray, normals: np.ndarray, base_pos: np.ndarr
     return P, -out_dir
 
 
-def _reach_ok(robot: Robot, Pb: np.ndarray, Db: np.ndarray) -> np.ndarray:
-    """Necessary reach condition (m, c) bool for base-frame nozzle exits Pb and directions Db.
+class _ReachBound:
+    """Necessary reach condition for base-frame nozzle exits and stream directions.
 
     The last joint's origin lies on a circle about the stream axis fixed by the tool
     geometry; it must be within the summed link lengths of the shoulder circle that joint
-    2's origin sweeps about joint 1. Skipped (all True) for non-serial trees.
+    2's origin sweeps about joint 1. Always True for non-serial trees. The robot's constants
+    are taken once, at construction.
     """
-    model, data = robot.model, robot.data
-    if any(model.parents[j] != j - 1 for j in range(1, 7)):
-        return np.ones(Pb.shape[:2], dtype=bool)
-    pin.forwardKinematics(model, data, robot.home)
-    M_tool = pin.updateFramePlacement(model, data, robot.tool_frame_id)
-    w = M_tool.actInv(data.oMi[6].translation)  # last joint origin in the tool frame
-    w_z, w_r = w[2], math.hypot(w[0], w[1])
-    arm = sum(np.linalg.norm(model.jointPlacements[j].translation) for j in range(3, 7))
-    o1 = data.oMi[1]
-    a = o1.rotation @ robot.joint_axes[0]
-    c1 = o1.translation
-    o2 = data.oMi[2].translation - c1
-    h2 = o2 @ a
-    rho2 = np.linalg.norm(o2 - h2 * a)
-    centre = c1 + h2 * a
-    x = Pb + w_z * Db - centre  # (m, c, 3)
-    h = x @ a
-    rho = np.linalg.norm(x - h[..., None] * a, axis=-1)
-    dist = np.sqrt(h ** 2 + (rho - rho2) ** 2) - w_r
-    return dist <= arm + 1e-3
+
+    def __init__(self, robot: Robot) -> None:
+        model, data = robot.model, robot.data
+        self.serial = all(model.parents[j] == j - 1 for j in range(1, 7))
+        pin.forwardKinematics(model, data, robot.home)
+        M_tool = pin.updateFramePlacement(model, data, robot.tool_frame_id)
+        w = M_tool.actInv(data.oMi[6].translation)  # last joint origin in the tool frame
+        self.w_z, self.w_r = float(w[2]), math.hypot(w[0], w[1])
+        self.arm = float(sum(np.linalg.norm(model.jointPlacements[j].translation) for j in range(3, 7)))
+        o1 = data.oMi[1]
+        self.axis = o1.rotation @ robot.joint_axes[0]
+        o2 = data.oMi[2].translation - o1.translation
+        h2 = o2 @ self.axis
+        self.rho2 = float(np.linalg.norm(o2 - h2 * self.axis))
+        self.centre = o1.translation + h2 * self.axis
+
+    def __call__(self, Pb: np.ndarray, Db: np.ndarray) -> np.ndarray:
+        """(m, c) bool for Pb, Db (m, c, 3)."""
+        if not self.serial:
+            return np.ones(Pb.shape[:2], dtype=bool)
+        x = Pb + self.w_z * Db - self.centre
+        h = x @ self.axis
+        rho = np.linalg.norm(x - h[..., None] * self.axis, axis=-1)
+        return np.sqrt(h ** 2 + (rho - self.rho2) ** 2) - self.w_r <= self.arm + 1e-3
+
+    def one(self, Pb: np.ndarray, Db: np.ndarray) -> bool:
+        """The same test for one aim, Pb and Db (3,)."""
+        if not self.serial:
+            return True
+        x = Pb + self.w_z * Db - self.centre
+        h = float(x @ self.axis)
+        r = x - h * self.axis
+        rho = math.sqrt(r @ r)
+        return math.sqrt(h * h + (rho - self.rho2) ** 2) - self.w_r <= self.arm + 1e-3
 
 
 def _solve_order(centres: np.ndarray, base_pos: np.ndarray, radius: float
