@@ -7,7 +7,13 @@ import sys
 from pathlib import Path
 
 from sldseg.app.cli import add_graph_arguments, add_sld_arguments, params_from_args
-from sldseg.app.options import add_robot_arguments, add_task_arguments, robot_from_args, task_from_args
+from sldseg.app.options import (
+    add_robot_arguments,
+    add_task_arguments,
+    add_workers_argument,
+    robot_from_args,
+    task_from_args,
+)
 from sldseg.core.plans.plan import PlanParams
 
 
@@ -20,6 +26,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     add_graph_arguments(p)
     add_robot_arguments(p)
     add_task_arguments(p)
+    add_workers_argument(p)
     defaults = PlanParams()
     p.add_argument("--halt-overhead", type=float, default=defaults.halt_overhead, metavar="S",
                    help="time each stream halt adds: valve closed, move, valve open "
@@ -45,7 +52,11 @@ def run(args: argparse.Namespace) -> int:
     robot = robot_from_args(args)
     cloud = load_cloud(args.cloud, n_min=params.n_min, radius=params.radius, scale=args.scale)
     plan_params = PlanParams(halt_overhead=args.halt_overhead, optimiser_time_limit=args.solver_seconds)
-    result = Pipeline(cloud, robot, task, plan_params=plan_params).run(params, progress=_progress)
+    pipeline = Pipeline(cloud, robot, task, plan_params=plan_params, pose_workers=args.workers)
+    try:
+        result = pipeline.run(params, progress=_progress)
+    finally:
+        pipeline.close()
     ctx = PlanContext(n_points=len(cloud.points), centres=result.slds.centres, normals=result.slds.normals,
                       q=result.poses.q, status_names=tuple(STATUS_NAMES[s] for s in result.poses.status),
                       params=params, task=task, robot=robot_description(robot), cloud_name=args.cloud.name,

@@ -10,7 +10,13 @@ from pathlib import Path
 import numpy as np
 
 from sldseg.app.cli import add_sld_arguments, params_from_args
-from sldseg.app.options import add_robot_arguments, add_task_arguments, robot_from_args, task_from_args
+from sldseg.app.options import (
+    add_robot_arguments,
+    add_task_arguments,
+    add_workers_argument,
+    robot_from_args,
+    task_from_args,
+)
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -22,6 +28,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     add_sld_arguments(p)
     add_robot_arguments(p)
     add_task_arguments(p)
+    add_workers_argument(p)
     p.add_argument("-k", type=int, default=1, help="distinct valid poses kept per SLD (default 1)")
     p.add_argument("--no-seeding", action="store_true", help="do not seed from solved neighbours")
     p.add_argument("--out", type=Path, default=None, metavar="FILE",
@@ -52,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
     if cloud.normals is None:  # no known side: face the robot, as the pipeline does
         slds = facing_base(slds, robot.T_world_base[:3, 3])
     t1 = time.perf_counter()
-    poses = select_poses(slds, robot, cloud.points, task, solver)
+    poses = select_poses(slds, robot, cloud.points, task, solver, workers=args.workers)
     t2 = time.perf_counter()
     m = len(slds.centres)
     print(f"cloud             {args.cloud} ({len(cloud.points)} points)")

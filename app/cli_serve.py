@@ -7,6 +7,7 @@ import os
 import socket
 from pathlib import Path
 
+from sldseg.app.options import add_workers_argument
 from sldseg.core.bundled import bundled
 
 SCENES = bundled("scenes")
@@ -46,6 +47,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--max-upload-mb", type=float, default=200.0, help="largest upload accepted (default 200 MB)")
     p.add_argument("--upload-quota-mb", type=float, default=2000.0,
                    help="most the upload folder may hold; later uploads are refused (default 2000 MB)")
+    add_workers_argument(p)
     p.add_argument("--plan", type=Path, default=None, metavar="PLAN.json",
                    help="show this exported plan over its cloud (or CLOUD) without recomputing it")
     p.set_defaults(run=run)
@@ -73,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
     check_listenable(args.host, args.port)
     config = ServerConfig(data_dirs=data_dirs, out_dir=args.out_dir / "plans", upload_dir=args.out_dir / "uploads",
                           max_upload_bytes=int(args.max_upload_mb * 1e6),
-                          upload_quota_bytes=int(args.upload_quota_mb * 1e6))
+                          upload_quota_bytes=int(args.upload_quota_mb * 1e6), pose_workers=args.workers)
     serve(cloud.resolve() if cloud is not None else None, args.host, args.port, config,
           plan=args.plan.resolve() if args.plan is not None else None)
     return 0

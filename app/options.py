@@ -4,9 +4,31 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 from pathlib import Path
 
 from sldseg.core.robot.task import TaskParams
+
+
+def add_workers_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--workers", type=positive_int, default=available_cores(), metavar="N",
+                   help="processes for pose selection; the poses are the same for any number "
+                        f"(default: all cores, here {available_cores()})")
+
+
+def available_cores() -> int:
+    """Cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
 
 
 def add_robot_arguments(p: argparse.ArgumentParser) -> None:

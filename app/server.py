@@ -47,6 +47,8 @@ class ServerConfig:
     """Largest single upload (bytes)."""
     upload_quota_bytes: int = 2000 * 10**6
     """Most bytes the upload folder may hold; a new upload beyond it is refused."""
+    pose_workers: int = 1
+    """Processes for pose selection (the same poses for any number)."""
 
 
 class App:
@@ -79,7 +81,7 @@ class App:
         # Pairs are cached up to τd itself: lowering τd reuses them, raising it re-queries the
         # KD-tree (milliseconds), and memory stays that of the current graph.
         self.session = Session(self.publish, self.notify, self.show_progress, pair_radius=0.0,
-                               unusable=self.drop_failed_upload)
+                               unusable=self.drop_failed_upload, pose_workers=config.pose_workers)
         self.robot = RobotScene(server, self.session.robot)
         server.on_client_connect(self.layers.on_connect)
 

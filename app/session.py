@@ -81,11 +81,13 @@ class Session:
     def __init__(self, publish: Callable[[Published], None], notify: Callable[[str, str], None],
                  progress: Callable[[str, float], None] = lambda stage, fraction: None,
                  robot: Robot | None = None, params: Params = Params(), task: TaskParams = TaskParams(),
-                 pair_radius: float = 0.5, unusable: Callable[[Path], None] = lambda path: None) -> None:
+                 pair_radius: float = 0.5, unusable: Callable[[Path], None] = lambda path: None,
+                 pose_workers: int = 1) -> None:
         """publish(published) shows a result; notify(title, message) tells the user something
         went wrong; progress(stage, fraction) shows work in progress; unusable(path) is told of
         a cloud file that cannot be opened (after notify). ``pair_radius`` (m) is the largest
-        τd the sliders offer: pairs are cached up to it."""
+        τd the sliders offer: pairs are cached up to it. ``pose_workers``: processes for pose
+        selection, started for the first cloud that needs them and stopped with it."""
         self._publish = publish
         self._notify = notify
         self._progress = progress
@@ -94,6 +96,7 @@ class Session:
         self.params = params
         self.task = task
         self.pair_radius = pair_radius
+        self.pose_workers = pose_workers
         self._lock = threading.Condition()
         self._generation = 0
         self._done_generation = 0
@@ -221,20 +224,25 @@ class Session:
         succeeds, and comes back if anything fails."""
         previous_base = self.robot.T_world_base.copy()
         is_new = path != self._cloud_path
+        pipeline: Pipeline | None = None
         try:
             staged = self._staged_cloud(path, scale, params, task, generation, base)
             self.robot.T_world_base = staged.T_world_base
             pipeline = Pipeline(staged.cloud, self.robot, task, pair_radius=self.pair_radius,
-                                environment=staged.environment.result())
+                                environment=staged.environment.result(), pose_workers=self.pose_workers)
             if staged.slds is not None and staged.slds[0] == sld_key(params) and staged.slds[1].done():
                 pipeline.reuse_slds(params, staged.slds[1].result())
             result = pipeline.run(params, progress=self._reporter(generation), optimise=False)
             self._check(generation)
         except Superseded:
             self.robot.T_world_base = previous_base
+            if pipeline is not None:
+                pipeline.close()
             raise
         except Exception as exc:
             self.robot.T_world_base = previous_base
+            if pipeline is not None:
+                pipeline.close()
             log.warning("cannot open %s", path, exc_info=not isinstance(exc, ValueError))
             with self._lock:  # forget the cloud and its scale, keep everything else asked for
                 if self._desired.cloud_path == path and self._desired.scale == scale:
@@ -248,6 +256,8 @@ class Session:
         if base is None:
             with self._lock:  # the previous cloud's base means nothing for this one
                 self._desired = dataclasses.replace(self._desired, T_world_base=None)
+        if self._pipeline is not None:
+            self._pipeline.close()
         self._pipeline, self._cloud_path, self._staged = pipeline, path, None
         self.params, self.task, self.scale = params, task, scale
         return Published(generation=generation, cloud=staged.cloud, cloud_path=path, result=result,

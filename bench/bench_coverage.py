@@ -62,12 +62,10 @@ def corrugated_case() -> dict:
                 waypoints=result_waypoints(r), rates=r.plan.rates)
 
 
-def dense_case(n: int = 455_000, density: float = 56_500.0, seed: int = 0) -> dict:
-    """A corrugated sheet of n points, its SLDs in five strip segments, one boustrophedon each."""
-    from sldseg.core.clouds.sld import generate_slds
-    from sldseg.core.params import Params
-    from sldseg.core.plans.plan import plan_blasting
-
+def dense_sheet(n: int = 455_000, density: float = 56_500.0, seed: int = 0
+                ) -> tuple[np.ndarray, np.ndarray, float]:
+    """Points (n, 3) m and unit normals (n, 3) of a square corrugated sheet (0.3 m pitch, 5 cm
+    amplitude, 2 mm noise along the normal, `density` points per m²), and its side (m)."""
     rng = np.random.default_rng(seed)
     side = math.sqrt(n / density)
     xy = rng.uniform(0.0, side, (n, 2))
@@ -75,7 +73,16 @@ def dense_case(n: int = 455_000, density: float = 56_500.0, seed: int = 0) -> di
     z = 0.05 * np.sin(phase)
     normals = np.c_[-0.05 * 2.0 * math.pi / 0.3 * np.cos(phase), np.zeros(n), np.ones(n)]
     normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-    points = np.c_[xy, z] + normals * rng.normal(0.0, 0.002, (n, 1))
+    return np.c_[xy, z] + normals * rng.normal(0.0, 0.002, (n, 1)), normals, side
+
+
+def dense_case(n: int = 455_000, density: float = 56_500.0, seed: int = 0) -> dict:
+    """A corrugated sheet of n points, its SLDs in five strip segments, one boustrophedon each."""
+    from sldseg.core.clouds.sld import generate_slds
+    from sldseg.core.params import Params
+    from sldseg.core.plans.plan import plan_blasting
+
+    points, normals, side = dense_sheet(n, density, seed)
     params = Params()
     slds = generate_slds(points, normals, params)
     labels = np.minimum((slds.centres[:, 1] / (side / 5)).astype(np.int64), 4)

@@ -1,4 +1,4 @@
-"""Pose selection speed: SLDs solved per second with collision checking, seeding on vs off.
+"""Pose selection speed: SLDs solved per second with collision checking, and over worker processes.
 
 Scene: a 2,000-SLD girder section in front of the KR16-2 (web 1.3 m ahead, a top flange
 whose underside faces the robot's nozzle, a bottom flange facing up), 100k cloud points,
@@ -6,8 +6,12 @@ all checks on (reach, stream, IK, joint limits, self-collision, octree clearance
 Prints SLDs/s with and without neighbour seeding and their ratio; the same girder with a plate
 0.3 m in front of a band of the web hiding about a fifth of the discs ("hidden": those fail,
 environment collision), its rate and the ratio hidden / all-ok (failures should cost at most
-about twice a success); each also with the pre-IK nozzle test switched off (the path before it,
-answers identical) and the after / before ratio; plus the bundled real scans.
+about twice a success); each also with the pre-IK nozzle test switched off (answers identical)
+and the after / before ratio; the bundled real scans; and the dense corrugated sheet of
+bench_coverage (455,000 points, about 5,400 SLDs, base from `placement.suggest_base`): its
+SLDs/s in one process, cut into parts (`SolverParams.region_slds`) and whole, the speed-up with
+1 and 2 worker processes (pools started beforehand; their start time printed apart), whether the
+answers are identical, and the joint jumps (> 1 rad between neighbours) cut and whole.
 
     .venv/bin/python bench/bench_poses.py
 """
@@ -16,7 +20,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +28,9 @@ import numpy as np
 from sldseg.core.robot import poses as poses_mod
 from sldseg.core.robot.environment import Environment
 from sldseg.core.robot.model import Robot, base_pose
+from sldseg.core.robot.pose_pool import PosePool
 from sldseg.core.robot.poses import SolverParams, select_poses
+from sldseg.core.robot.regions import pose_regions
 
 SCANS = Path(__file__).resolve().parents[1] / "assets" / "scans"
 
@@ -65,7 +71,8 @@ def hidden(n_plate: int = 11_000, seed: int = 1):
     return discs, np.r_[pts, plate + rng.normal(0, 0.001, plate.shape)]
 
 
-def run(discs, robot, env, seeding: bool, repeats: int = 3, early_exits: bool = True):
+def run(discs, robot, env, seeding: bool = True, repeats: int = 3, early_exits: bool = True,
+        solver: SolverParams = SolverParams(), workers: int | PosePool = 1):
     """Best-of-`repeats` SLDs/s. early_exits=False switches off the pre-IK nozzle test (the path before)."""
     best = math.inf
     prober = poses_mod._nozzle_prober
@@ -74,11 +81,59 @@ def run(discs, robot, env, seeding: bool, repeats: int = 3, early_exits: bool = 
     try:
         for _ in range(repeats):
             t = time.perf_counter()
-            poses = select_poses(discs, robot, env, solver=SolverParams(neighbour_seeding=seeding))
+            poses = select_poses(discs, robot, env, solver=replace(solver, neighbour_seeding=seeding),
+                                 workers=workers)
             best = min(best, time.perf_counter() - t)
     finally:
         poses_mod._nozzle_prober = prober
     return len(discs.centres) / best, poses
+
+
+def jumps(poses, centres: np.ndarray, radius: float, jump: float = 1.0) -> int:
+    """Neighbour pairs (closer than radius) of posed SLDs whose poses move some joint by more than jump."""
+    from scipy.spatial import cKDTree
+
+    pairs = cKDTree(centres).query_pairs(radius, output_type="ndarray")
+    a, b = pairs[:, 0], pairs[:, 1]
+    ok = poses.ok[a] & poses.ok[b]
+    return int((np.abs(poses.q[a[ok]] - poses.q[b[ok]]).max(axis=1) > jump).sum())
+
+
+def dense(robot: Robot) -> None:
+    from bench_coverage import dense_sheet
+
+    from sldseg.core.clouds.sld import generate_slds
+    from sldseg.core.robot.placement import suggest_base
+
+    points, normals, _ = dense_sheet()
+    slds = generate_slds(points, normals)
+    t = time.perf_counter()
+    env = Environment(points, SolverParams().octree_resolution)
+    t_env = time.perf_counter() - t
+    T, share = suggest_base(slds.centres, slds.normals, robot, env)
+    robot.T_world_base = T
+    m = len(slds.centres)
+    parts, _ = pose_regions(slds.centres, T[:3, 3], SolverParams().seed_radius, SolverParams().region_slds)
+    print(f"dense corrugated sheet: {len(points)} points, {m} SLDs, {len(parts)} parts of at most "
+          f"{SolverParams().region_slds}; environment built in {t_env:.2f} s; base at "
+          f"({T[0, 3]:.2f}, {T[1, 3]:.2f}, {T[2, 3]:.2f}) m ({100 * share:.0f} % of a sample posed there)")
+    whole = SolverParams(region_slds=m)
+    rate_whole, p_whole = run(slds, robot, env, repeats=2, solver=whole)
+    rate_one, p_one = run(slds, robot, env, repeats=2)
+    print(f"  one process, cut: {rate_one:7.0f} SLDs/s  {p_one.counts()}")
+    print(f"  one process, whole (the solver before the cut): {rate_whole:7.0f} SLDs/s; "
+          f"cut / whole {rate_one / rate_whole:.2f}")
+    print(f"  joint jumps > 1 rad between neighbours: cut {jumps(p_one, slds.centres, 0.12)}, "
+          f"whole {jumps(p_whole, slds.centres, 0.12)}; posed cut {p_one.ok.sum()}, whole {p_whole.ok.sum()}")
+    for n in (1, 2):
+        t = time.perf_counter()
+        with PosePool(robot, env, n) as pool:
+            pool.warm()
+            t_start = time.perf_counter() - t
+            rate, p = run(slds, robot, env, repeats=2, workers=pool)
+        same = np.array_equal(p.status, p_one.status) and np.array_equal(p.q, p_one.q, equal_nan=True)
+        print(f"  {n} worker process{'es' if n > 1 else ''}: {rate:7.0f} SLDs/s, speed-up {rate / rate_one:.2f} "
+              f"over one process (pool started in {t_start:.2f} s beforehand); same answers: {same}")
 
 
 def main() -> None:
@@ -121,6 +176,8 @@ def main() -> None:
             rate, poses = run(slds, r, env, seeding)
             print(f"{name}: seeding {'on ' if seeding else 'off'} {len(slds.centres)} SLDs, "
                   f"{rate:7.0f} SLDs/s  ok {poses.counts()['ok']}")
+
+    dense(Robot.default())
 
 
 if __name__ == "__main__":

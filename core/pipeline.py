@@ -35,6 +35,7 @@ from sldseg.core.plans.plan import Plan, PlanParams, plan_blasting
 from sldseg.core.plans.waypoints import schedule_waypoints
 from sldseg.core.robot.environment import Environment
 from sldseg.core.robot.model import Robot
+from sldseg.core.robot.pose_pool import PosePool
 from sldseg.core.robot.poses import Poses, SolverParams, select_poses
 from sldseg.core.robot.task import TaskParams
 from sldseg.core.segments.barriers import BarrierParams
@@ -91,12 +92,15 @@ class Pipeline:
     def __init__(self, cloud: Cloud, robot: Robot, task: TaskParams = TaskParams(),
                  solver: SolverParams = SolverParams(), plan_params: PlanParams = PlanParams(),
                  pair_radius: float = 0.0, environment: Environment | None = None,
-                 barriers: BarrierParams | None = None) -> None:
+                 barriers: BarrierParams | None = None, pose_workers: int = 1) -> None:
         """``pair_radius`` (m): candidate pairs are kept up to max(τd, pair_radius), so that
         raising τd up to it needs no new KD-tree query. ``environment``: the cloud's collision
         model if the caller has one (it is built from the cloud at the first pose stage otherwise).
         ``barriers``: geometry of the test ``Params.separate_across_surfaces`` applies (None: the
-        defaults), run once per pose set on every candidate pair, the first time the rule is on."""
+        defaults), run once per pose set on every candidate pair, the first time the rule is on.
+        ``pose_workers``: processes for pose selection (the same poses for any number); above 1 they
+        are started the first time a cloud has more than one part (`SolverParams.region_slds`) and
+        kept until `close()`."""
         self.cloud = cloud
         self.environment = environment
         self.robot = robot
@@ -104,6 +108,10 @@ class Pipeline:
         self.solver = solver
         self.plan_params = plan_params
         self.pair_radius = float(pair_radius)
+        if not isinstance(pose_workers, int) or pose_workers < 1:
+            raise ValueError(f"pose_workers must be a positive integer, got {pose_workers!r}")
+        self.pose_workers = pose_workers
+        self._pose_pool: PosePool | None = None
         self._slds: tuple[tuple, SLDs] | None = None
         self._poses: tuple[tuple, SLDs, Poses] | None = None
         self._criteria: tuple[tuple, PairCriteria] | None = None
@@ -111,6 +119,12 @@ class Pipeline:
         self.barriers = barriers or BarrierParams()
         self._barriers_of: BarrierParams | None = None
         """The geometry the cached criteria's ``blocked`` was computed with."""
+
+    def close(self) -> None:
+        """Stop the pose worker processes, if any were started (a later run starts them again)."""
+        if self._pose_pool is not None:
+            self._pose_pool.close()
+            self._pose_pool = None
 
     def reuse_slds(self, params: Params, slds: SLDs) -> None:
         """Take ``slds``, made by ``generate_slds`` from this cloud with ``params``, as the SLD
@@ -154,8 +168,11 @@ class Pipeline:
                 slds = facing_base(slds, self.robot.T_world_base[:3, 3])
             if self.environment is None:
                 self.environment = Environment(self.cloud.points, self.solver.octree_resolution)
+            if self.pose_workers > 1 and self._pose_pool is None:
+                self._pose_pool = PosePool(self.robot, self.environment, self.pose_workers)
             self._poses = (poses_key, slds, select_poses(slds, self.robot, self.environment, self.task, self.solver,
-                                                        progress=lambda f: report("poses", f)))
+                                                        progress=lambda f: report("poses", f),
+                                                        workers=self._pose_pool or 1))
             seconds["poses"] = time.perf_counter() - t
         slds, poses = self._poses[1], self._poses[2]
 

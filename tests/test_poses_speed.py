@@ -153,3 +153,66 @@ def write_reference() -> None:
 if __name__ == "__main__" and "--write" in sys.argv:
     sys.path.insert(0, str(ROOT))
     write_reference()
+
+
+def test_clearance_check_in_one_call_matches_a_coal_call_per_link():
+    """`environment_collision` (one pinocchio computeCollisions over links + octree) against coal
+    called link by link, on random poses near a plate scene, for two margins and a moved base."""
+    import coal
+    import pinocchio as pin
+
+    robot = Robot.default()
+    _, env = _plate_scene()
+    rng = np.random.default_rng(2)
+    Q = rng.uniform(np.maximum(robot.lower, -3.0), np.minimum(robot.upper, 3.0), (600, 6))
+    objs = robot.geom_model.geometryObjects
+    for T in (np.eye(4), base_pose(0.3, -0.2, 0.1, 0.7)):
+        robot.T_world_base = T
+        for margin in (0.03, 0.0):
+            req = coal.CollisionRequest()
+            req.security_margin = margin
+            hits = 0
+            for q in Q:
+                pin.updateGeometryPlacements(robot.model, robot.data, robot.geom_model, robot.geom_data, q)
+                expected = False
+                for i in robot.moving_geoms:
+                    M = T @ robot.geom_data.oMg[i].homogeneous
+                    res = coal.CollisionResult()
+                    if coal.collide(objs[i].geometry, coal.Transform3s(M[:3, :3].copy(), M[:3, 3].copy()),
+                                    env.octree, coal.Transform3s(), req, res):
+                        expected = True
+                        break
+                hits += expected
+                assert robot.environment_collision(q, env, margin) == expected
+            assert 20 < hits < len(Q) - 20  # both answers are exercised
+
+
+def test_one_segment_stream_test_matches_the_batch():
+    _, env = _plate_scene()
+    rng = np.random.default_rng(4)
+    ends = np.c_[np.full(2000, 1.3), rng.uniform(-0.5, 0.5, 2000), rng.uniform(0.7, 1.1, 2000)]
+    d = rng.normal(size=(2000, 3)) * [0.1, 0.3, 0.3] - [1.0, 0.0, 0.0]
+    starts = ends + rng.uniform(0.03, 0.45, (2000, 1)) * d / np.linalg.norm(d, axis=1)[:, None]
+    r, ign = TaskParams().stream_radius, TaskParams().stream_ignore_radius
+    one = np.array([env.segment_blocked(s, e, r, ign) for s, e in zip(starts, ends)])
+    batch = np.array([env.segments_blocked(s[None], e[None], r, ign)[0] for s, e in zip(starts, ends)])
+    np.testing.assert_array_equal(one, batch)
+    assert 100 < one.sum() < 1900
+
+
+def test_preferred_streams_match_a_numpy_reference():
+    from scipy.spatial import cKDTree
+
+    from sldseg.core.robot.consistency import into_cones, preferred_streams
+
+    rng = np.random.default_rng(6)
+    centres = rng.uniform(0.0, 1.0, (1500, 3)) * [1.0, 1.0, 0.1]
+    normals = rng.normal(size=(1500, 3)) * 0.2 + [0.0, 0.0, 1.0]
+    normals /= np.linalg.norm(normals, axis=1)[:, None]
+    pairs = cKDTree(centres).query_pairs(0.3, output_type="ndarray")
+    w = 1.0 - np.linalg.norm(centres[pairs[:, 0]] - centres[pairs[:, 1]], axis=1) / 0.3
+    mean = normals.copy()
+    np.add.at(mean, pairs[:, 0], w[:, None] * normals[pairs[:, 1]])
+    np.add.at(mean, pairs[:, 1], w[:, None] * normals[pairs[:, 0]])
+    np.testing.assert_allclose(preferred_streams(centres, normals, 0.3, 0.5), into_cones(-mean, -normals, 0.5),
+                               atol=1e-12)

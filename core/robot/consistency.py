@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
@@ -133,11 +134,31 @@ def preferred_streams(centres: np.ndarray, normals: np.ndarray, radius: float, m
     least the two cones allow; far from edges the stream stays straight on.
     """
     pairs = cKDTree(centres).query_pairs(radius, output_type="ndarray")
-    w = 1.0 - np.linalg.norm(centres[pairs[:, 0]] - centres[pairs[:, 1]], axis=1) / radius
-    mean = normals.copy()
-    np.add.at(mean, pairs[:, 0], w[:, None] * normals[pairs[:, 1]])
-    np.add.at(mean, pairs[:, 1], w[:, None] * normals[pairs[:, 0]])
+    mean = _weighted_sums(np.ascontiguousarray(centres, dtype=np.float64),
+                          np.ascontiguousarray(normals, dtype=np.float64), pairs, float(radius))
     return into_cones(-mean, -normals, max_angle)
+
+
+@numba.njit(cache=True)
+def _weighted_sums(centres, normals, pairs, radius):
+    """normals (m, 3) plus, per SLD, its partners' normals over the pairs (p, 2), weighted by
+    1 - distance / radius. One pass in pair order (as numpy's add.at), without the (p, 3) temporaries
+    that took 0.4 s on 1.8M pairs."""
+    out = normals.copy()
+    w = np.empty(len(pairs))
+    for p in range(len(pairs)):
+        a, b = pairs[p, 0], pairs[p, 1]
+        dx = centres[a, 0] - centres[b, 0]
+        dy = centres[a, 1] - centres[b, 1]
+        dz = centres[a, 2] - centres[b, 2]
+        w[p] = 1.0 - math.sqrt(dx * dx + dy * dy + dz * dz) / radius
+        for c in range(3):
+            out[a, c] += w[p] * normals[b, c]
+    for p in range(len(pairs)):
+        a, b = pairs[p, 0], pairs[p, 1]
+        for c in range(3):
+            out[b, c] += w[p] * normals[a, c]
+    return out
 
 
 def into_cones(d: np.ndarray, axis: np.ndarray, max_angle: float) -> np.ndarray:

@@ -42,6 +42,10 @@ class Environment:
         self.octree = coal.makeOctree(pts, self.resolution) if len(pts) else None
         self.identity = coal.Transform3s()
 
+    def __reduce__(self):
+        """Pickled as its points: another process builds its own trees."""
+        return Environment, (self.points, self.resolution)
+
     @property
     def empty(self) -> bool:
         return self.octree is None

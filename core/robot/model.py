@@ -122,6 +122,7 @@ class Robot:
         if not model.existFrame(tool_frame):
             raise RobotError(f"{path}: no tool frame {tool_frame!r}; frames: {[f.name for f in model.frames]}")
 
+        self._args = (path, tool_frame, mount_nozzle_on, home, joint_limits)  # to rebuild it elsewhere
         self.urdf_path = path
         self.nozzle_mount = mount_nozzle_on
         self.model = model
@@ -172,6 +173,11 @@ class Robot:
         """KUKA KR16-2 (rtb-data) with the venturi nozzle on its flange `tool0`."""
         return cls(kr16_urdf_path(), NOZZLE_TCP, mount_nozzle_on="tool0",
                    T_world_base=T_world_base, home=np.array(KR16_HOME))
+
+    def __reduce__(self):
+        """Pickled as its description and base pose: another process builds its own models (the
+        excluded pairs come from this process's cache, so they are not sampled again)."""
+        return _rebuilt, (self._args, self.T_world_base, dict(_PAIR_CACHE))
 
     @property
     def T_base_world(self) -> np.ndarray:
@@ -263,6 +269,14 @@ class Robot:
             if coal.collide(objs[i].geometry, T, env.octree, env.identity, req, res):
                 return True
         return False
+
+
+def _rebuilt(args: tuple, T_world_base: np.ndarray, pair_cache: dict[str, tuple[tuple[str, str], ...]]) -> Robot:
+    path, tool_frame, mount, home, joint_limits = args
+    for key, pairs in pair_cache.items():
+        _PAIR_CACHE.setdefault(key, pairs)
+    return Robot(path, tool_frame, mount_nozzle_on=mount, T_world_base=T_world_base, home=home,
+                 joint_limits=joint_limits)
 
 
 class _EnvironmentModel:

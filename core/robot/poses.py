@@ -50,6 +50,8 @@ from sldseg.core.robot.consistency import (
 from sldseg.core.robot.environment import Environment
 from sldseg.core.robot.ik import IKParams, aim_seed_joint1, solve_aim
 from sldseg.core.robot.model import Robot
+from sldseg.core.robot.pose_pool import PosePool
+from sldseg.core.robot.regions import pose_regions
 from sldseg.core.robot.task import TaskParams
 
 
@@ -118,6 +120,10 @@ class SolverParams:
     """Two solutions are distinct when some joint differs by more than this (rad)."""
     octree_resolution: float = 0.02
     """Leaf edge (m) of the environment octree."""
+    region_slds: int = 2000
+    """Components of the seeding graph with more SLDs than this are cut into parts of at most this
+    many, solved apart (in parallel with workers > 1) and stitched by smoothing across the cuts. The
+    bundled scenes stay whole (at most 1,835 SLDs at the default mu)."""
     ik: IKParams = field(default_factory=lambda: IKParams(max_iterations=30))
 
     def __post_init__(self) -> None:
@@ -125,6 +131,8 @@ class SolverParams:
             raise PoseError(f"k must be a positive integer, got {self.k!r}")
         if not self.seed_radius > 0:
             raise PoseError(f"seed_radius must be positive, got {self.seed_radius!r}")
+        if not isinstance(self.region_slds, (int, np.integer)) or self.region_slds < 1:
+            raise PoseError(f"region_slds must be a positive integer, got {self.region_slds!r}")
         if self.n_fixed_seeds < 1 or self.max_attempts < 1 or self.n_azimuths < 1:
             raise PoseError("n_fixed_seeds, max_attempts and n_azimuths must be at least 1")
         if any(not (0.0 <= t <= 1.0) for t in self.tilts) or not self.tilts:
@@ -159,24 +167,92 @@ class Poses:
 
 def select_poses(slds: object, robot: Robot, environment_points: np.ndarray | Environment,
                  task: TaskParams = TaskParams(), solver: SolverParams = SolverParams(),
-                 progress: Callable[[float], None] | None = None) -> Poses:
+                 progress: Callable[[float], None] | None = None, workers: int | PosePool = 1) -> Poses:
     """Pick a nozzle pose for every SLD.
 
     slds: anything with `centres` (m, 3) and `normals` (m, 3) (unit, out of the surface),
     world frame, metres. environment_points: (n, 3) cloud in the world frame, or a prebuilt
     `Environment`. progress, if given, is called now and then with the fraction of SLDs
-    done; an exception it raises stops the search (that is how a caller cancels). Returns
+    done; an exception it raises stops the search (that is how a caller cancels).
+    workers: processes to solve the parts (`regions.pose_regions`) in, or a running
+    `PosePool` for this robot and environment; the answer is the same for any number. Returns
     `Poses`.
     """
     centres, normals = _check_slds(slds)
     env = environment_points if isinstance(environment_points, Environment) else \
         Environment(environment_points, solver.octree_resolution)
     m = len(centres)
-    k = solver.k
-    q_out = np.full((m, k, 6), np.nan)
+    q_out = np.full((m, solver.k, 6), np.nan)
     status = np.full(m, Status.OUT_OF_REACH, dtype=np.int8)
     if m == 0:
         return Poses(q_out[:, 0], status, q_out, np.zeros(0), np.zeros(0), np.zeros(0, int))
+    # 1 mrad inside the cone, so the IK's direction tolerance cannot land outside it.
+    preferred = preferred_streams(centres, normals, solver.aim_radius, max(task.max_angle - 1e-3, 0.0)) \
+        if solver.aim_radius > 0 else None
+    parts, cut = pose_regions(centres, robot.T_world_base[:3, 3], solver.seed_radius, solver.region_slds)
+
+    order = np.empty(m, dtype=np.int64)
+    offset = 0
+
+    def store(part: np.ndarray, result: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
+        nonlocal offset
+        q_out[part], status[part] = result[0], result[1]
+        order[offset:offset + len(part)] = part[result[2]]
+        offset += len(part)
+
+    def args(part: np.ndarray) -> tuple:
+        return centres[part], normals[part], None if preferred is None else preferred[part]
+
+    own = isinstance(workers, int) and workers > 1 and len(parts) > 1
+    pool = PosePool(robot, env, min(workers, len(parts))) if own else workers
+    try:
+        if isinstance(pool, PosePool) and len(parts) > 1:
+            pool.check(robot, env)
+            for part, result in zip(parts, pool.solve([args(p) for p in parts], robot.T_world_base, task, solver,
+                                                      progress)):
+                store(part, result)
+        else:
+            for part, report in zip(parts, _part_progress(progress, parts, m)):
+                store(part, _solve_region(*args(part), robot, env, task, solver, report))
+    finally:
+        if own:
+            pool.close()
+    if cut and solver.neighbour_seeding and solver.propagate_aim and solver.smoothing_sweeps:
+        # Stitch: the parts of a cut component were smoothed apart, so smooth across their borders.
+        aiming = _Aiming(robot, env, task, solver, _ReachBound(robot), None)
+        rank = np.empty(m, dtype=np.int64)
+        rank[order] = np.arange(m)
+        for comp in cut:
+            _, nbrs = _solve_order(centres[comp], robot.T_world_base[:3, 3], solver.seed_radius)
+            q, st = q_out[comp], status[comp]
+            _smooth(q, st, np.argsort(rank[comp], kind="stable"), nbrs, centres[comp], normals[comp], aiming)
+            q_out[comp] = q
+    standoff, angle = aim_of(robot, q_out[:, 0], centres, normals)
+    return Poses(q_out[:, 0].copy(), status, q_out, standoff, angle, order)
+
+
+def _part_progress(progress: Callable[[float], None] | None, parts: list[np.ndarray], m: int) -> list:
+    """One progress callback per part, taking the part's own fraction done and reporting the
+    fraction of all m SLDs done."""
+    if progress is None:
+        return [None] * len(parts)
+    sizes = [len(p) for p in parts]
+    starts = np.cumsum([0] + sizes)
+    return [lambda f, a=a, n=n: progress((a + f * n) / m) for a, n in zip(starts, sizes)]
+
+
+def _solve_region(centres: np.ndarray, normals: np.ndarray, preferred: np.ndarray | None, robot: Robot,
+                  env: Environment, task: TaskParams, solver: SolverParams,
+                  progress: Callable[[float], None] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Poses for one part of the SLDs, solved apart from all others (their seeding graph is cut).
+
+    centres, normals (m, 3); preferred (m, 3) streams or None. Returns q_out (m, k, 6) rad,
+    status (m,) int8 and the solve order (m,), all in the part's own indexing.
+    """
+    m = len(centres)
+    k = solver.k
+    q_out = np.full((m, k, 6), np.nan)
+    status = np.full(m, Status.OUT_OF_REACH, dtype=np.int8)
 
     # Candidate aims, world frame: nozzle exit P (m, c, 3) and stream direction D (m, c, 3).
     P, D = _candidate_aims(centres, normals, robot.T_world_base[:3, 3], task, solver)
@@ -201,9 +277,6 @@ def select_poses(slds: object, robot: Robot, environment_points: np.ndarray | En
         return c[~env.segments_blocked(P[i, c], np.repeat(centres[i:i + 1], len(c), 0),
                                        task.stream_radius, task.stream_ignore_radius)]
 
-    # 1 mrad inside the cone, so the IK's direction tolerance cannot land outside it.
-    preferred = preferred_streams(centres, normals, solver.aim_radius, max(task.max_angle - 1e-3, 0.0)) \
-        if solver.aim_radius > 0 else None
     bfs, nbrs = _solve_order(centres, robot.T_world_base[:3, 3], solver.seed_radius)
     fixed = _fixed_seeds(robot, solver.n_fixed_seeds)
     unclamped = replace(solver.ik, clamp=False)
@@ -359,38 +432,47 @@ def select_poses(slds: object, robot: Robot, environment_points: np.ndarray | En
         finish(i)
 
     if propagating and solver.smoothing_sweeps:
-        def candidates(i: int) -> tuple[np.ndarray, np.ndarray]:
-            out, flips = [], []
-            sources = [q_out[i, 0]]
-            # Poses aimed like the neighbours this one disagrees with, nearest first.
-            for j in nbrs[i]:
-                if len(sources) > solver.smoothing_propagations:
-                    break
-                if j < m and status[j] == _OK and np.abs(q_out[j, 0] - q_out[i, 0]).max() > solver.jump:
-                    q = aiming.propagated(q_out[j, 0], centres[i], normals[i])
-                    if q is not None:
-                        sources.append(q)
-            for q in sources:
-                eq, flipped = equivalents(q, robot.lower, robot.upper)
-                out.append(eq)
-                flips.append(~flipped)
-            return np.concatenate(out), np.concatenate(flips)
+        _smooth(q_out, status, order, nbrs, centres, normals, aiming)
+    return q_out, status, order
 
-        def valid(i: int, q: np.ndarray) -> bool:
-            return not (robot.self_collision(q) or robot.environment_collision(q, env, task.clearance))
 
-        def valid_many(ids: np.ndarray, qs: np.ndarray) -> np.ndarray:
-            return np.array([_aim_ok(robot, x, centres[i], normals[i], task) and valid(i, x) for i, x in zip(ids, qs)],
-                            dtype=bool)
+def _smooth(q_out: np.ndarray, status: np.ndarray, order: np.ndarray, nbrs: np.ndarray, centres: np.ndarray,
+            normals: np.ndarray, aiming: _Aiming) -> None:
+    """Re-pick poses q_out[:, 0] (m, 6) in place that jump from their neighbours' (nbrs (m, r), padded
+    with m): whole patches first (`consistency.smooth_patches`), then per SLD in `order`
+    (`consistency.smooth`)."""
+    robot, env, task, solver = aiming.robot, aiming.env, aiming.task, aiming.solver
+    m = len(q_out)
 
-        q0 = q_out[:, 0].copy()
-        edges = neighbour_edges(nbrs, status == Status.OK)
-        smooth_patches(q0, edges, robot.lower, robot.upper, valid_many, solver.jump, solver.patch_passes)
-        smooth(q0, order, nbrs, candidates, valid, solver.smoothing_sweeps, solver.jump)
-        q_out[:, 0] = q0
+    def candidates(i: int) -> tuple[np.ndarray, np.ndarray]:
+        out, flips = [], []
+        sources = [q_out[i, 0]]
+        # Poses aimed like the neighbours this one disagrees with, nearest first.
+        for j in nbrs[i]:
+            if len(sources) > solver.smoothing_propagations:
+                break
+            if j < m and status[j] == _OK and np.abs(q_out[j, 0] - q_out[i, 0]).max() > solver.jump:
+                q = aiming.propagated(q_out[j, 0], centres[i], normals[i])
+                if q is not None:
+                    sources.append(q)
+        for q in sources:
+            eq, flipped = equivalents(q, robot.lower, robot.upper)
+            out.append(eq)
+            flips.append(~flipped)
+        return np.concatenate(out), np.concatenate(flips)
 
-    standoff, angle = aim_of(robot, q_out[:, 0], centres, normals)
-    return Poses(q_out[:, 0].copy(), status, q_out, standoff, angle, order)
+    def valid(i: int, q: np.ndarray) -> bool:
+        return not (robot.self_collision(q) or robot.environment_collision(q, env, task.clearance))
+
+    def valid_many(ids: np.ndarray, qs: np.ndarray) -> np.ndarray:
+        return np.array([_aim_ok(robot, x, centres[i], normals[i], task) and valid(i, x) for i, x in zip(ids, qs)],
+                        dtype=bool)
+
+    q0 = q_out[:, 0].copy()
+    edges = neighbour_edges(nbrs, status == _OK)
+    smooth_patches(q0, edges, robot.lower, robot.upper, valid_many, solver.jump, solver.patch_passes)
+    smooth(q0, order, nbrs, candidates, valid, solver.smoothing_sweeps, solver.jump)
+    q_out[:, 0] = q0
 
 
 def aim_of(robot: Robot, q: np.ndarray, centres: np.ndarray, normals: np.ndarray

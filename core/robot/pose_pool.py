@@ -1,0 +1,98 @@
+"""Worker processes for pose selection, each with its own robot and environment, built once.
+
+`select_poses` hands each process whole parts (`regions.pose_regions`) and the process solves
+them exactly as the calling process would, so the answer does not depend on the worker count.
+Processes are spawned, not forked: the app calls this from a threaded server.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+from collections.abc import Callable
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+
+import numpy as np
+
+from sldseg.core.robot.environment import Environment
+from sldseg.core.robot.model import Robot
+
+_worker: dict[str, object] = {}  # in a worker process: its robot and environment
+
+
+def _start(robot: Robot, env: Environment) -> None:
+    _worker["robot"], _worker["env"] = robot, env
+
+
+def _solve(T_world_base: np.ndarray, centres: np.ndarray, normals: np.ndarray, preferred: np.ndarray | None,
+           task, solver) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    from sldseg.core.robot.poses import _solve_region  # here: poses imports this module
+
+    robot = _worker["robot"]
+    robot.T_world_base = T_world_base
+    return _solve_region(centres, normals, preferred, robot, _worker["env"], task, solver)
+
+
+def _ready() -> bool:
+    return "robot" in _worker
+
+
+class PosePool:
+    """`workers` processes holding copies of `robot` (any base pose: each call sends its own) and `env`.
+
+    Starting one costs a process spawn, a robot model and the environment's octree and KD-tree per
+    worker; keep one for as long as the cloud stays the same. Use as a context manager or `close()`.
+    """
+
+    def __init__(self, robot: Robot, env: Environment, workers: int) -> None:
+        if not isinstance(workers, int) or workers < 1:
+            raise ValueError(f"workers must be a positive integer, got {workers!r}")
+        self.workers = workers
+        self._robot_args = robot._args
+        self._env = env
+        self._executor = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                             initializer=_start, initargs=(robot, env))
+
+    def warm(self) -> None:
+        """Wait until every worker has built its robot and environment."""
+        for f in [self._executor.submit(_ready) for _ in range(self.workers)]:
+            f.result()
+
+    def check(self, robot: Robot, env: Environment) -> None:
+        """Raise ValueError unless this pool was made for this robot description and environment."""
+        if env is not self._env or robot._args != self._robot_args:
+            raise ValueError("this PosePool was started for another robot or environment")
+
+    def solve(self, parts: list[tuple], T_world_base: np.ndarray, task, solver,
+              progress: Callable[[float], None] | None = None) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Results of `poses._solve_region` for each part (centres, normals, preferred), in order.
+
+        progress, if given, gets the fraction of SLDs in finished parts; an exception it raises
+        cancels the parts not yet started and propagates (those running finish in the background).
+        """
+        sizes = np.array([len(p[0]) for p in parts], dtype=float)
+        futures: list[Future] = [self._executor.submit(_solve, T_world_base, *p, task, solver) for p in parts]
+        index = {f: i for i, f in enumerate(futures)}
+        pending = set(futures)
+        done = 0.0
+        try:
+            while pending:
+                finished, pending = wait(pending, timeout=0.1, return_when=FIRST_COMPLETED)
+                for f in finished:
+                    f.result()  # a worker's exception surfaces here
+                    done += sizes[index[f]]
+                if progress is not None:
+                    progress(done / sizes.sum())
+        except BaseException:
+            for f in pending:
+                f.cancel()
+            raise
+        return [f.result() for f in futures]
+
+    def close(self) -> None:
+        self._executor.shutdown(wait=False, cancel_futures=True)
+
+    def __enter__(self) -> PosePool:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
