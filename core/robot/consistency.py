@@ -48,27 +48,40 @@ def equivalents(q: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> tuple[np
     by π about the stream (q6 + π would undo that, but the roll about the stream is free
     and moving joint 6 by π is not). Also returns (e,) bool: True where the wrist is
     flipped (other link placements, so collisions must be checked again); whole turns
-    alone leave every link where it was.
+    alone leave every link where it was. Unflipped first, each set ordered with joint 1
+    varying slowest.
     """
-    out, flipped = [], []
+    return _equivalents(np.asarray(q, dtype=np.float64), np.asarray(lower, dtype=np.float64),
+                        np.asarray(upper, dtype=np.float64))
+
+
+@numba.njit(cache=True)
+def _equivalents(q, lower, upper):
+    two_pi = 2 * math.pi
+    grids = []
+    flips = []
     for flip in (False, True):
-        base = np.array(q, dtype=np.float64)
+        base = q.copy()
         if flip:
             base[3] += math.pi
             base[4] = -base[4]
-        opts = []
+        first = np.empty(6, dtype=np.int64)
+        count = np.empty(6, dtype=np.int64)
         for j in range(6):
-            k = np.arange(math.ceil((lower[j] - base[j]) / (2 * math.pi) - 1e-12),
-                          math.floor((upper[j] - base[j]) / (2 * math.pi) + 1e-12) + 1)
-            opts.append(base[j] + 2 * math.pi * k)
-        if any(len(o) == 0 for o in opts):
-            continue
-        grid = np.stack(np.meshgrid(*opts, indexing="ij"), axis=-1).reshape(-1, 6)
-        out.append(grid)
-        flipped.append(np.full(len(grid), flip))
-    if not out:
-        return np.zeros((0, 6)), np.zeros(0, dtype=bool)
-    return np.concatenate(out), np.concatenate(flipped)
+            first[j] = math.ceil((lower[j] - base[j]) / two_pi - 1e-12)
+            count[j] = max(math.floor((upper[j] - base[j]) / two_pi + 1e-12) + 1 - first[j], 0)
+        n = 1
+        for j in range(6):
+            n *= count[j]
+        grid = np.empty((n, 6))
+        for r in range(n):
+            rest = r
+            for j in range(5, -1, -1):  # joint 1 varies slowest
+                grid[r, j] = base[j] + two_pi * (first[j] + rest % count[j])
+                rest //= count[j]
+        grids.append(grid)
+        flips.append(np.full(n, flip))
+    return np.concatenate((grids[0], grids[1])), np.concatenate((flips[0], flips[1]))
 
 
 def nearest_turns(q: np.ndarray, ref: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
@@ -238,14 +251,25 @@ def smooth_patches(q: np.ndarray, edges: np.ndarray, lower: np.ndarray, upper: n
         before = changes
         labels = patches(q, edges, jump)
         sizes = np.bincount(labels[labels >= 0])
+        members = _grouped(labels, np.arange(len(q)), len(sizes))
+        # Edges touching each patch, in edge order: each edge under both its ends' patches.
+        la, lb = labels[edges[:, 0]], labels[edges[:, 1]]
+        two = la != lb
+        e_all = np.arange(len(edges))
+        touching = _grouped(np.r_[la, lb[two]], np.r_[e_all, e_all[two]], len(sizes))
         for p in np.lexsort((np.arange(len(sizes)), sizes)):
-            ids = np.flatnonzero(labels == p)
+            ids = members[p]
             if len(ids) == 0:
                 continue
-            inside = np.zeros(len(q), dtype=bool)
-            inside[ids] = True
-            touch = edges[inside[edges[:, 0]] | inside[edges[:, 1]]]
-            current = edge_cost(q, touch, jump).sum()
+            touch = edges[touching[p]]
+            if len(touch) == 0:
+                continue  # no edge to smooth: every move gains nothing
+            # The poses the touching edges see, locally: a move changes only these.
+            sub, local = np.unique(touch, return_inverse=True)
+            local = local.reshape(touch.shape)
+            q_sub = q[sub]
+            ids_sub = np.searchsorted(sub, ids)
+            current = edge_cost(q_sub, local, jump).sum()
             moves, flipped = patch_moves(q[ids], lower, upper)
             gains = []
             for t in range(len(moves)):
@@ -253,23 +277,30 @@ def smooth_patches(q: np.ndarray, edges: np.ndarray, lower: np.ndarray, upper: n
                 if not ok.any():
                     gains.append(0.0)
                     continue
-                trial = q.copy()
-                trial[ids[ok]] = moves[t][ok]
-                gains.append(current - edge_cost(trial, touch, jump).sum())
+                trial = q_sub.copy()
+                trial[ids_sub[ok]] = moves[t][ok]
+                gains.append(current - edge_cost(trial, local, jump).sum())
             for t in np.argsort(-np.array(gains), kind="stable"):
                 if gains[t] <= 1e-9:
                     break
                 ok = np.isfinite(moves[t]).all(axis=1)
                 if flipped[t]:
                     ok[ok] = valid(ids[ok], moves[t][ok])
-                trial = q[ids].copy()
-                trial[ok] = moves[t][ok]
-                saved = q[ids].copy()
-                q[ids] = trial
-                if edge_cost(q, touch, jump).sum() < current - 1e-9:
+                trial = q_sub.copy()
+                trial[ids_sub[ok]] = moves[t][ok]
+                if edge_cost(trial, local, jump).sum() < current - 1e-9:
+                    q[ids[ok]] = moves[t][ok]
                     changes += int(ok.sum())
                     break
-                q[ids] = saved
         if changes == before:
             break
     return changes
+
+
+def _grouped(keys: np.ndarray, values: np.ndarray, n: int) -> list[np.ndarray]:
+    """values (k,) split by keys (k,) in [0, n) (negative keys dropped), each group in the values' order."""
+    keep = keys >= 0
+    keys, values = keys[keep], values[keep]
+    order = np.lexsort((values, keys))
+    bounds = np.searchsorted(keys[order], np.arange(n + 1))
+    return [values[order[bounds[i]:bounds[i + 1]]] for i in range(n)]

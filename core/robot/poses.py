@@ -219,7 +219,7 @@ def select_poses(slds: object, robot: Robot, environment_points: np.ndarray | En
             pool.close()
     if cut and solver.neighbour_seeding and solver.propagate_aim and solver.smoothing_sweeps:
         # Stitch: the parts of a cut component were smoothed apart, so smooth across their borders.
-        aiming = _Aiming(robot, env, task, solver, _ReachBound(robot), None)
+        aiming = _Aiming(robot, env, task, solver, _ReachBound(robot))
         rank = np.empty(m, dtype=np.int64)
         rank[order] = np.arange(m)
         for comp in cut:
@@ -281,7 +281,7 @@ def _solve_region(centres: np.ndarray, normals: np.ndarray, preferred: np.ndarra
     fixed = _fixed_seeds(robot, solver.n_fixed_seeds)
     unclamped = replace(solver.ik, clamp=False)
     nozzle_hit = _nozzle_prober(robot, env, task, solver.ik)
-    aiming = _Aiming(robot, env, task, solver, reach_bound, nozzle_hit)
+    aiming = _Aiming(robot, env, task, solver, reach_bound)
 
     def search(i: int, found0: list[np.ndarray]) -> None:
         """The full search for SLD i: seeds (solved neighbour, fixed) over the candidate aims."""
@@ -506,7 +506,6 @@ class _Aiming:
     task: TaskParams
     solver: SolverParams
     reach: _ReachBound
-    nozzle_hit: Callable[[np.ndarray, np.ndarray], bool] | None
     R_bw: np.ndarray = field(init=False)
     t_bw: np.ndarray = field(init=False)
 
@@ -534,8 +533,6 @@ class _Aiming:
             return None
         if env.segment_blocked(P, centre, task.stream_radius, task.stream_ignore_radius):
             return None
-        if self.nozzle_hit is not None and self.nozzle_hit(P, D):
-            return None  # every converged pose would fail the clearance check: no IK needed
         q, conv, _ = solve_aim(robot, Pb, Db, q_nb, self.solver.ik)
         fail = _check(robot, q, conv and _aim_ok(robot, q, centre, normal, task), env, task, only_success=True)
         return None if isinstance(fail, Status) else nearest_turns(fail, q_nb, robot.lower, robot.upper)
