@@ -135,6 +135,13 @@ class Session:
     def generation(self) -> int:
         return self._generation
 
+    def set_pose_workers(self, n: int) -> None:
+        """Processes for pose selection from the next job on (the poses are the same for any number)."""
+        if not isinstance(n, int) or n < 1:
+            raise ValueError(f"pose workers must be a positive integer, got {n!r}")
+        with self._lock:
+            self.pose_workers = n
+
     # ---- the worker ------------------------------------------------------------------------
     def _run_forever(self) -> None:
         while True:
@@ -208,6 +215,7 @@ class Session:
             return self._run_new_cloud(path, scale, params, task, generation)
         if resample_needed(self._pipeline.cloud, params):  # a mesh sampled for another μ or n_min
             return self._run_new_cloud(path, scale, params, task, generation, base=self.robot.T_world_base.copy())
+        self._pipeline.use_pose_workers(self.pose_workers)
         if request.T_world_base is not None:
             self._pipeline.set_base(request.T_world_base)
         self._pipeline.set_task(task)

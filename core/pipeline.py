@@ -120,6 +120,14 @@ class Pipeline:
         self._barriers_of: BarrierParams | None = None
         """The geometry the cached criteria's ``blocked`` was computed with."""
 
+    def use_pose_workers(self, n: int) -> None:
+        """Run pose selection in n processes from now on (the poses do not change)."""
+        if not isinstance(n, int) or n < 1:
+            raise ValueError(f"pose_workers must be a positive integer, got {n!r}")
+        if n != self.pose_workers:
+            self.close()
+            self.pose_workers = n
+
     def close(self) -> None:
         """Stop the pose worker processes, if any were started (a later run starts them again)."""
         if self._pose_pool is not None:

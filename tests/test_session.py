@@ -233,3 +233,23 @@ def test_slds_report_progress_in_blocks_and_give_the_same_discs():
 
     with pytest.raises(Stop):
         sld.generate_slds(points, params=Params(), progress=stop_after_grid)
+
+
+def test_pose_workers_apply_from_the_next_job_and_leave_the_poses(session):
+    """The wiring only: this scan is one part (335 SLDs), so poses stay in-process; tests/test_pose_workers.py
+    runs a pipeline whose poses go to two processes."""
+    s, rec = session
+    first = rec.published[-1]
+    with pytest.raises(ValueError):
+        s.set_pose_workers(0)
+    s.set_pose_workers(2)
+    moved = first.T_world_base.copy()
+    moved[0, 3] += 0.05
+    s.submit(Request(T_world_base=moved))
+    assert s.wait_idle(60)
+    assert s._pipeline.pose_workers == 2
+    s.submit(Request(T_world_base=first.T_world_base))
+    assert s.wait_idle(60)
+    again = rec.published[-1].result.poses
+    np.testing.assert_array_equal(again.status, first.result.poses.status)
+    np.testing.assert_array_equal(again.q, first.result.poses.q)

@@ -7,8 +7,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from sldseg.app.options import available_cores
 from sldseg.app.session import Request
 from sldseg.core.params import Params
+from sldseg.core.robot.poses import SolverParams
 from sldseg.core.robot.task import TaskParams
 
 if TYPE_CHECKING:
@@ -48,6 +50,12 @@ class SettingsPanel:
             self.clearance = gui.add_slider("Clearance (m)", 0.0, 0.1, 0.005, t.clearance)
             self.move_base = gui.add_checkbox("Drag robot base", False,
                                               hint="Show a gizmo on the robot's base; poses re-run on release")
+        with gui.add_folder("Computation", expand_by_default=False):
+            self.pose_workers = gui.add_number(
+                "Pose workers", app.config.pose_workers, min=1, max=max(available_cores(), app.config.pose_workers),
+                step=1, hint="Processes for pose selection, used for clouds of more than "
+                             f"{SolverParams().region_slds:,} SLDs; the poses are the same for any number")
+            self.pose_workers.on_update(lambda _: self.app.session.set_pose_workers(int(self.pose_workers.value)))
         for handle in (self.mu, self.n_min, self.tau_theta, self.tau_d, self.tau_p, *self.tau_q,
                        self.use_theta, self.use_p, self.use_q, self.separate):
             handle.on_update(lambda _: self.submit_params())

@@ -20,7 +20,16 @@ _worker: dict[str, object] = {}  # in a worker process: its robot and environmen
 
 
 def _start(robot: Robot, env: Environment) -> None:
+    from sldseg.core.robot.poses import SolverParams, _solve_region
+    from sldseg.core.robot.task import TaskParams
+
     _worker["robot"], _worker["env"] = robot, env
+    # One disc straight ahead of the tool at home loads the compiled kernels from numba's cache now,
+    # not during the first real part (0.2 s).
+    T = robot.fk(robot.home)
+    task = TaskParams()
+    _solve_region((T[:3, 3] + task.standoff_nominal * T[:3, 2])[None], -T[:3, 2][None], None, robot,
+                  Environment(np.zeros((0, 3))), task, SolverParams())
 
 
 def _solve(T_world_base: np.ndarray, centres: np.ndarray, normals: np.ndarray, preferred: np.ndarray | None,
