@@ -11,7 +11,9 @@ and the after / before ratio; the bundled real scans; and the dense corrugated s
 bench_coverage (455,000 points, about 5,400 SLDs, base from `placement.suggest_base`): its
 SLDs/s in one process, cut into parts (`SolverParams.region_slds`) and whole, the speed-up with
 1 and 2 worker processes (pools started beforehand; their start time printed apart), whether the
-answers are identical, and the joint jumps (> 1 rad between neighbours) cut and whole.
+answers are identical, and the joint jumps (> 1 rad between neighbours) cut and whole; then the
+same sheet at mu 20 mm (about 22,000 SLDs) in one call each, as `sldseg plan` runs it: one
+process against 2 workers started inside the call.
 
     .venv/bin/python bench/bench_poses.py
 """
@@ -103,6 +105,7 @@ def dense(robot: Robot) -> None:
     from bench_coverage import dense_sheet
 
     from sldseg.core.clouds.sld import generate_slds
+    from sldseg.core.params import Params
     from sldseg.core.robot.placement import suggest_base
 
     points, normals, _ = dense_sheet()
@@ -134,6 +137,18 @@ def dense(robot: Robot) -> None:
         same = np.array_equal(p.status, p_one.status) and np.array_equal(p.q, p_one.q, equal_nan=True)
         print(f"  {n} worker process{'es' if n > 1 else ''}: {rate:7.0f} SLDs/s, speed-up {rate / rate_one:.2f} "
               f"over one process (pool started in {t_start:.2f} s beforehand); same answers: {same}")
+
+    # As `sldseg plan` sees it: one call, the pool started inside it, on 4x the SLDs (mu 20 mm).
+    fine = generate_slds(points, normals, Params(radius=0.02))
+    t = time.perf_counter()
+    one = select_poses(fine, robot, env)
+    t_one = time.perf_counter() - t
+    t = time.perf_counter()
+    two = select_poses(fine, robot, env, workers=2)
+    t_two = time.perf_counter() - t
+    same = np.array_equal(one.status, two.status) and np.array_equal(one.q, two.q, equal_nan=True)
+    print(f"  at mu 20 mm, {len(fine.centres)} SLDs, one call each: one process {t_one:.1f} s, 2 workers "
+          f"{t_two:.1f} s with their start, speed-up {t_one / t_two:.2f}; same answers: {same}")
 
 
 def main() -> None:

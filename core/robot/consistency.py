@@ -238,13 +238,14 @@ def patch_moves(q: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> tuple[np
 
 
 def smooth_patches(q: np.ndarray, edges: np.ndarray, lower: np.ndarray, upper: np.ndarray, valid,
-                   jump: float, passes: int) -> int:
+                   jump: float, passes: int, only: np.ndarray | None = None) -> int:
     """Move whole patches of q (m, 6) rad in place (`patch_moves`) where that lowers the summed
     `edge_cost` over the edges (e, 2) touching them; returns the number of poses changed.
 
-    Patches (`patches`) are visited smallest first. A move applies to the poses it keeps within
-    the limits and, if it flips the wrist, for which `valid(ids (k,), poses (k, 6))` -> (k,) bool
-    holds; the cheapest move that still lowers the cost after that is taken. Deterministic.
+    Patches (`patches`) are visited smallest first, with `only` (m,) bool just those holding a
+    True SLD. A move applies to the poses it keeps within the limits and, if it flips the wrist,
+    for which `valid(ids (k,), poses (k, 6))` -> (k,) bool holds; the cheapest move that still
+    lowers the cost after that is taken. Deterministic.
     """
     changes = 0
     for _ in range(passes):
@@ -259,7 +260,7 @@ def smooth_patches(q: np.ndarray, edges: np.ndarray, lower: np.ndarray, upper: n
         touching = _grouped(np.r_[la, lb[two]], np.r_[e_all, e_all[two]], len(sizes))
         for p in np.lexsort((np.arange(len(sizes)), sizes)):
             ids = members[p]
-            if len(ids) == 0:
+            if len(ids) == 0 or (only is not None and not only[ids].any()):
                 continue
             touch = edges[touching[p]]
             if len(touch) == 0:
