@@ -134,6 +134,13 @@ class Pipeline:
             self._pose_pool.close()
             self._pose_pool = None
 
+    def reuse_poses(self, params: Params, slds: SLDs, poses: Poses) -> None:
+        """Take ``slds`` (made with ``params``) and ``poses``, selected for them at the robot's current
+        base with this pipeline's task and solver, as the SLD and pose stages' results (a campaign
+        poses each station's share of a span before planning it)."""
+        self._slds = (sld_key(params), slds)
+        self._poses = ((sld_key(params), self.robot.T_world_base.tobytes(), self.task, self.solver), slds, poses)
+
     def reuse_slds(self, params: Params, slds: SLDs) -> None:
         """Take ``slds``, made by ``generate_slds`` from this cloud with ``params``, as the SLD
         stage's result (the app places the robot by them before the pipeline runs)."""

@@ -15,7 +15,7 @@ and the voxel tries another seed, up to ``Params.seed_attempts`` times.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numba
 import numpy as np
@@ -66,6 +66,16 @@ class SLDs:
 
     def __len__(self) -> int:
         return len(self.centres)
+
+    def take(self, ids: np.ndarray) -> SLDs:
+        """The discs ids (k,) of these, in that order; points registered to any other disc become
+        unregistered. Rejected seeds are kept as they are."""
+        ids = np.asarray(ids, dtype=np.int64)
+        renumber = np.full(len(self.centres) + 1, -1, dtype=np.int64)
+        renumber[ids] = np.arange(len(ids))
+        return replace(self, centres=self.centres[ids], normals=self.normals[ids], n_points=self.n_points[ids],
+                       eigenvalues=self.eigenvalues[ids], point_labels=renumber[self.point_labels],
+                       seed_indices=self.seed_indices[ids], voxels=self.voxels[ids])
 
     @property
     def n_unregistered(self) -> int:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import multiprocessing
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -39,6 +40,20 @@ def _solve(T_world_base: np.ndarray, centres: np.ndarray, normals: np.ndarray, p
     robot = _worker["robot"]
     robot.T_world_base = T_world_base
     return _solve_region(centres, normals, preferred, robot, _worker["env"], task, solver)
+
+
+def _select_at(T_world_base: np.ndarray, centres: np.ndarray, normals: np.ndarray, task, solver):
+    from sldseg.core.robot.poses import select_poses  # here: poses imports this module
+
+    robot = _worker["robot"]
+    robot.T_world_base = T_world_base
+    return select_poses(_Discs(centres, normals), robot, _worker["env"], task, solver)
+
+
+@dataclass(frozen=True)
+class _Discs:
+    centres: np.ndarray
+    normals: np.ndarray
 
 
 def _ready() -> bool:
@@ -78,8 +93,13 @@ class PosePool:
         progress, if given, gets the fraction of SLDs in finished parts; an exception it raises
         cancels the parts not yet started and propagates (those running finish in the background).
         """
-        sizes = np.array([len(p[0]) for p in parts], dtype=float)
-        futures: list[Future] = [self._executor.submit(_solve, T_world_base, *p, task, solver) for p in parts]
+        return self._run([(_solve, (T_world_base, *p, task, solver), len(p[0])) for p in parts], progress)
+
+    def _run(self, calls: list[tuple[Callable, tuple, int]], progress: Callable[[float], None] | None) -> list:
+        """Results of fn(*args) for each (fn, args, size) in the workers, in order; progress gets the
+        finished calls' share of the summed sizes."""
+        sizes = np.array([max(c[2], 1) for c in calls], dtype=float)
+        futures: list[Future] = [self._executor.submit(fn, *args) for fn, args, _ in calls]
         index = {f: i for i, f in enumerate(futures)}
         pending = set(futures)
         done = 0.0
@@ -96,6 +116,12 @@ class PosePool:
                 f.cancel()
             raise
         return [f.result() for f in futures]
+
+    def select_at(self, jobs: list[tuple[np.ndarray, np.ndarray, np.ndarray]], task, solver,
+                  progress: Callable[[float], None] | None = None) -> list:
+        """`select_poses` of each job (T_world_base (4, 4), centres (m, 3), normals (m, 3)), one job per
+        worker at a time, in order; progress and cancelling as `solve`."""
+        return self._run([(_select_at, (T, c, n, task, solver), len(c)) for T, c, n in jobs], progress)
 
     def close(self) -> None:
         self._executor.shutdown(wait=False, cancel_futures=True)

@@ -162,6 +162,14 @@ class Poses:
     def ok(self) -> np.ndarray:
         return self.status == Status.OK
 
+    def take(self, ids: np.ndarray) -> Poses:
+        """The poses of SLDs ids (k,), in that order; `order` keeps their relative solve order."""
+        ids = np.asarray(ids, dtype=np.int64)
+        rank = np.empty(len(self.order), dtype=np.int64)
+        rank[self.order] = np.arange(len(self.order))
+        return Poses(self.q[ids], self.status[ids], self.solutions[ids], self.standoff[ids], self.angle[ids],
+                     np.argsort(rank[ids], kind="stable"))
+
     def counts(self) -> dict[str, int]:
         """Number of SLDs per status name."""
         return {name: int(np.sum(self.status == code)) for code, name in enumerate(STATUS_NAMES)}
@@ -237,6 +245,16 @@ def select_poses(slds: object, robot: Robot, environment_points: np.ndarray | En
             q_out[comp] = q
     standoff, angle = aim_of(robot, q_out[:, 0], centres, normals)
     return Poses(q_out[:, 0].copy(), status, q_out, standoff, angle, order)
+
+
+def within_reach(centres: np.ndarray, normals: np.ndarray, robot: Robot, task: TaskParams = TaskParams(),
+                 solver: SolverParams = SolverParams()) -> np.ndarray:
+    """(m,) bool: SLDs (centres, normals (m, 3), world) with some candidate aim inside the arm's reach
+    bound at the robot's base; no IK, a necessary condition for a pose (microseconds per SLD)."""
+    P, D = _candidate_aims(np.asarray(centres, dtype=np.float64), np.asarray(normals, dtype=np.float64),
+                           robot.T_world_base[:3, 3], task, solver)
+    R_bw, t_bw = robot.T_base_world[:3, :3], robot.T_base_world[:3, 3]
+    return _ReachBound(robot)(P @ R_bw.T + t_bw, D @ R_bw.T).any(axis=1)
 
 
 def _part_progress(progress: Callable[[float], None] | None, parts: list[np.ndarray], m: int) -> list:

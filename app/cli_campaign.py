@@ -1,0 +1,100 @@
+"""The ``sldseg campaign`` subcommand: robot stations along a rail over a whole span, a plan each."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+
+from sldseg.app.cli import add_graph_arguments, add_sld_arguments, params_from_args
+from sldseg.app.options import (
+    add_robot_arguments,
+    add_task_arguments,
+    add_workers_argument,
+    robot_from_args,
+    task_from_args,
+)
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        "campaign", help="the fewest robot stations along a rail that blast a span, and a plan for each",
+        description="Try robot bases along a rail, find the fewest that pose every SLD any of them can "
+                    "(a set cover solved by HiGHS), give each SLD to one station, and write one plan per "
+                    "station plus campaign.json.")
+    add_sld_arguments(p)
+    add_graph_arguments(p)
+    add_robot_arguments(p)
+    add_task_arguments(p)
+    add_workers_argument(p)
+    p.add_argument("--rail", type=float, nargs=6, required=True, metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"),
+                   help="the rail the robot base travels on, from (X0, Y0, Z0) to (X1, Y1, Z1), cloud frame (m)")
+    p.add_argument("--spacing", type=float, default=0.5, metavar="M",
+                   help="candidate bases along the rail at most this far apart (default 0.5 m)")
+    p.add_argument("--yaw", type=float, default=None, metavar="DEG",
+                   help="base yaw about z (default: square to the rail, facing the SLDs)")
+    p.add_argument("--optimise", action="store_true",
+                   help="also run the routing solver and the blast coverage for each station (slower)")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR",
+                   help="folder for campaign.json and a plan folder per station (created if missing)")
+    p.set_defaults(run=run)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from sldseg.core.campaign.export import write_campaign
+    from sldseg.core.campaign.rail import rail_bases
+    from sldseg.core.campaign.stations import CampaignParams, plan_campaign
+    from sldseg.core.clouds.cloud import load_cloud
+    from sldseg.core.clouds.sld import generate_slds
+    from sldseg.core.pipeline import facing_base
+    from sldseg.core.plans.export import PlanContext
+    from sldseg.core.robot.poses import STATUS_NAMES
+
+    params = params_from_args(args)
+    task = task_from_args(args)
+    robot = robot_from_args(args)
+    start, end = np.array(args.rail[:3]), np.array(args.rail[3:])
+    t0 = time.perf_counter()
+    cloud = load_cloud(args.cloud, n_min=params.n_min, radius=params.radius, scale=args.scale)
+    slds = generate_slds(cloud.points, cloud.normals, params)
+    if cloud.normals is None:  # no known side: face the rail
+        slds = facing_base(slds, (start + end) / 2)
+    bases, along = rail_bases(start, end, args.spacing, slds.centres.mean(axis=0) if len(slds) else end,
+                              None if args.yaw is None else math.radians(args.yaw))
+    t1 = time.perf_counter()
+    campaign = plan_campaign(cloud, slds, robot, bases, along, params, task,
+                             campaign=CampaignParams(spacing=args.spacing, optimise=args.optimise),
+                             workers=args.workers, progress=_progress)
+    t2 = time.perf_counter()
+    path = write_campaign(campaign, robot, (start, end), args.out, len(cloud.points), params, task,
+                          cloud_name=args.cloud.name, cloud_sha256=PlanContext.cloud_digest(args.cloud))
+    m = len(slds)
+    print(f"cloud             {args.cloud} ({len(cloud.points)} points), {m} SLDs")
+    per_base = campaign.reach.posable.sum(axis=1)
+    print(f"rail              {len(bases)} candidate bases over {along[-1]:.2f} m, posing "
+          f"{int(per_base.min())} to {int(per_base.max())} SLDs each")
+    print(f"stations          {len(campaign.stations)}")
+    for k, s in enumerate(campaign.stations):
+        cost = s.result.plan.chosen.cost
+        print(f"  {k + 1:3d}  at {s.along:6.2f} m  {len(s.ids):6d} SLDs  {s.result.n_segments:4d} segments  "
+              f"cycle {cost.cycle_time_s:8.1f} s")
+    share = campaign.n_covered / campaign.n_coverable if campaign.n_coverable else 1.0
+    print(f"coverage          {campaign.n_covered} of the {campaign.n_coverable} SLDs some candidate poses "
+          f"({100 * share:.1f} %); cycle time {campaign.cycle_time_s:.1f} s over the stations")
+    unposed = campaign.station_of < 0
+    if unposed.any():
+        reasons = campaign.reach.reason[unposed]
+        print("no station        " + ", ".join(f"{STATUS_NAMES[c]} {int((reasons == c).sum())}"
+                                              for c in np.unique(reasons)))
+    print(f"wrote             {path} and {len(campaign.stations)} plan folders")
+    print(f"time              SLDs {t1 - t0:.1f} s, campaign {t2 - t1:.1f} s ({args.workers} workers)")
+    return 0
+
+
+def _progress(stage: str, fraction: float) -> None:
+    print(f"... {stage} {100 * fraction:.0f} %", file=sys.stderr, flush=True)

@@ -1,0 +1,1 @@
+"""Campaigns: many robot stations over a span, which SLDs each blasts, and the total."""

@@ -1,0 +1,72 @@
+"""A campaign's files: one plan folder per station and campaign.json over them."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from sldseg.core.atomic import atomic_path
+from sldseg.core.campaign.stations import Campaign
+from sldseg.core.pipeline import robot_description
+from sldseg.core.plans.export import PlanContext, plan_document, write_plan
+from sldseg.core.robot.model import Robot
+from sldseg.core.robot.poses import STATUS_NAMES
+
+CAMPAIGN_FILE = "campaign.json"
+CAMPAIGN_VERSION = 1
+
+
+def station_folder(k: int) -> str:
+    """Folder name of station k (0-based) inside the campaign folder."""
+    return f"station_{k + 1:03d}"
+
+
+def write_campaign(campaign: Campaign, robot: Robot, rail: tuple[np.ndarray, np.ndarray], out_dir: str | os.PathLike,
+                   n_points: int, params, task, cloud_name: str = "", cloud_sha256: str = "") -> Path:
+    """Write each station's plan (plan.json, waypoints.csv) in its own folder and then campaign.json
+    (version, rail, candidates, stations with bases, SLD ids and plan metrics, coverage, totals, the SLDs
+    no station can pose and why); returns campaign.json's path. The robot is left at its base."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    original = robot.T_world_base.copy()
+    stations = []
+    try:
+        for k, s in enumerate(campaign.stations):
+            robot.T_world_base = s.T_world_base
+            r = s.result
+            ctx = PlanContext(n_points=n_points, centres=s.slds.centres, normals=s.slds.normals, q=r.poses.q,
+                              status_names=tuple(STATUS_NAMES[c] for c in r.poses.status), params=params, task=task,
+                              robot=robot_description(robot), cloud_name=cloud_name, cloud_sha256=cloud_sha256,
+                              coverage=r.coverage.summary() if r.coverage is not None else None)
+            json_path, _ = write_plan(plan_document(r.plan, ctx), out / station_folder(k))
+            cost = r.plan.chosen.cost
+            stations.append({"folder": station_folder(k), "candidate": s.candidate, "along_m": s.along,
+                             "T_world_base": s.T_world_base.tolist(), "sld_ids": s.ids.tolist(),
+                             "n_slds": len(s.ids), "n_segments": r.n_segments, "plan": r.plan.default,
+                             "cycle_time_s": cost.cycle_time_s, "abrasive_kg": cost.abrasive_kg})
+    finally:
+        robot.T_world_base = original
+    reach = campaign.reach
+    unposed = np.flatnonzero(campaign.station_of < 0)
+    m = len(campaign.station_of)
+    document = {
+        "version": CAMPAIGN_VERSION,
+        "cloud": {"name": cloud_name, "sha256": cloud_sha256, "n_points": n_points},
+        "rail": {"start": np.asarray(rail[0]).tolist(), "end": np.asarray(rail[1]).tolist()},
+        "n_candidates": len(reach.bases),
+        "candidates_posing": reach.posable.sum(axis=1).tolist(),
+        "stations": stations,
+        "n_slds": m,
+        "coverage": {"coverable": campaign.n_coverable, "covered": campaign.n_covered,
+                     "share": campaign.n_covered / campaign.n_coverable if campaign.n_coverable else 1.0},
+        "totals": {"stations": len(stations), "cycle_time_s": campaign.cycle_time_s,
+                   "abrasive_kg": float(sum(s["abrasive_kg"] for s in stations))},
+        "unposed": {"sld_ids": unposed.tolist(), "reasons": [STATUS_NAMES[c] for c in reach.reason[unposed]]},
+    }
+    path = out / CAMPAIGN_FILE
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(document, indent=1, allow_nan=False) + "\n")
+    return path

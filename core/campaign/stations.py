@@ -1,0 +1,205 @@
+"""A campaign over a span: candidate bases, what each can pose, the fewest stations, one plan each.
+
+Candidate bases stand along a rail (`rail.rail_bases`). At each, a reach bound without IK
+(`poses.within_reach`) keeps the SLDs worth trying and full pose selection tries them. The fewest
+candidates that pose every SLD any candidate poses are found as a set cover (`cover.minimum_cover`);
+each SLD then goes to the chosen station that poses it and most of its neighbours (nearest base on
+ties), so segments stay whole; each station's share is segmented and planned by the pipeline with
+the poses that station found. Candidates are tried in worker processes when asked for
+(`PosePool.select_at`), with the same answer for any number of them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from sldseg.core.adjacency import adjacency
+from sldseg.core.campaign.cover import minimum_cover
+from sldseg.core.clouds.cloud import Cloud
+from sldseg.core.clouds.sld import SLDs
+from sldseg.core.params import Params
+from sldseg.core.pipeline import Pipeline, Result
+from sldseg.core.plans.plan import PlanParams
+from sldseg.core.robot.environment import Environment
+from sldseg.core.robot.model import Robot
+from sldseg.core.robot.pose_pool import PosePool
+from sldseg.core.robot.poses import _DEPTH, Poses, SolverParams, Status, select_poses, within_reach
+from sldseg.core.robot.task import TaskParams
+
+
+@dataclass(frozen=True)
+class CampaignParams:
+    """How stations are found and shared out."""
+
+    spacing: float = 0.5
+    """Candidate bases along the rail at most this far apart (m)."""
+    neighbour_radius: float = 0.12
+    """An SLD goes to the station that poses most of its neighbours closer than this (m)."""
+    cover_time_limit: float = 60.0
+    """Seconds the set-cover solver may take."""
+    optimise: bool = False
+    """Also run the routing solver (and the blast coverage) for each station's plan."""
+
+
+@dataclass(frozen=True)
+class Reachability:
+    """What each of k candidate bases can pose, of m SLDs.
+
+    tried[b]: (n_b,) ascending ids of the SLDs inside base b's reach bound; poses[b]: their
+    `Poses` at base b. posable: (k, m) bool, posed at base b. reason: (m,) int8 `Status` of
+    the SLDs no base poses (the deepest failure over the bases that tried them, OUT_OF_REACH
+    where none did), OK elsewhere.
+    """
+
+    bases: np.ndarray
+    tried: tuple[np.ndarray, ...]
+    poses: tuple[Poses, ...]
+    posable: np.ndarray
+    reason: np.ndarray
+
+
+@dataclass(frozen=True)
+class Station:
+    """One chosen base and what it blasts: SLD ids (n,) into the span's SLDs, their poses, the plan."""
+
+    candidate: int
+    T_world_base: np.ndarray
+    along: float
+    """Distance along the rail (m)."""
+    ids: np.ndarray
+    slds: SLDs
+    result: Result
+
+
+@dataclass(frozen=True)
+class Campaign:
+    """Stations in rail order, the SLDs none can pose and why, and what the candidates could do."""
+
+    stations: tuple[Station, ...]
+    reach: Reachability
+    station_of: np.ndarray
+    """(m,) index into `stations` of each SLD, -1 where no candidate poses it."""
+
+    @property
+    def n_coverable(self) -> int:
+        """SLDs some candidate poses."""
+        return int(self.reach.posable.any(axis=0).sum())
+
+    @property
+    def n_covered(self) -> int:
+        """SLDs posed by the station they belong to, in its plan."""
+        return int(sum(s.result.poses.ok.sum() for s in self.stations))
+
+    @property
+    def cycle_time_s(self) -> float:
+        """Summed cycle time of the stations' exported plans (moves between stations not included)."""
+        return float(sum(s.result.plan.chosen.cost.cycle_time_s for s in self.stations))
+
+
+def reachability(centres: np.ndarray, normals: np.ndarray, robot: Robot, env: Environment, bases: np.ndarray,
+                 task: TaskParams = TaskParams(), solver: SolverParams = SolverParams(),
+                 workers: int | PosePool = 1, progress: Callable[[float], None] | None = None) -> Reachability:
+    """Pose selection for SLDs (centres, normals (m, 3)) at each base (k, 4, 4), after the reach bound.
+
+    workers: processes (or a running `PosePool` for this robot and environment); the answer is the
+    same for any number. The robot is left at its base. progress as `select_poses`'.
+    """
+    original = robot.T_world_base.copy()
+    tried = []
+    try:
+        for T in bases:
+            robot.T_world_base = T
+            tried.append(np.flatnonzero(within_reach(centres, normals, robot, task, solver)))
+    finally:
+        robot.T_world_base = original
+    jobs = [(T, centres[ids], normals[ids]) for T, ids in zip(bases, tried)]
+    own = isinstance(workers, int) and workers > 1
+    pool = PosePool(robot, env, workers) if own else workers
+    try:
+        if isinstance(pool, PosePool):
+            pool.check(robot, env)
+            poses = pool.select_at(jobs, task, solver, progress)
+        else:
+            poses = []
+            try:
+                for k, (T, c, n) in enumerate(jobs):
+                    robot.T_world_base = T
+                    poses.append(select_poses(_Discs(c, n), robot, env, task, solver))
+                    if progress is not None:
+                        progress((k + 1) / len(jobs))
+            finally:
+                robot.T_world_base = original
+    finally:
+        if own:
+            pool.close()
+    m = len(centres)
+    posable = np.zeros((len(bases), m), dtype=bool)
+    depth = np.zeros(m, dtype=np.int64)
+    reason = np.full(m, Status.OUT_OF_REACH, dtype=np.int8)
+    for b, (ids, p) in enumerate(zip(tried, poses)):
+        posable[b, ids[p.ok]] = True
+        for code, d in _DEPTH.items():
+            hit = ids[(p.status == code) & (d > depth[ids])]
+            depth[hit], reason[hit] = d, code
+    reason[posable.any(axis=0)] = Status.OK
+    return Reachability(np.asarray(bases), tuple(tried), tuple(poses), posable, reason)
+
+
+def assign(posable: np.ndarray, centres: np.ndarray, bases: np.ndarray, radius: float) -> np.ndarray:
+    """(m,) index into the rows of posable (c, m) bool of the station each SLD goes to, -1 if none.
+
+    Among the stations that pose it, the one posing most of the SLD's neighbours closer than
+    `radius` (m) and itself; on ties, the base (c, 4, 4) nearest it."""
+    m = len(centres)
+    pairs = cKDTree(centres).query_pairs(radius, output_type="ndarray")
+    near = adjacency(m, pairs[:, 0], pairs[:, 1]).astype(np.int64)
+    counts = np.asarray(near @ posable.T.astype(np.int64)) + posable.T  # (m, c)
+    dist = np.linalg.norm(centres[:, None, :] - bases[None, :, :3, 3], axis=2)
+    score = np.where(posable.T, counts - dist / (1.0 + dist.max()), -np.inf)  # dist term < 1: ties only
+    station = np.argmax(score, axis=1)
+    station[~posable.any(axis=0)] = -1
+    return station
+
+
+def plan_campaign(cloud: Cloud, slds: SLDs, robot: Robot, bases: np.ndarray, along: np.ndarray,
+                  params: Params = Params(), task: TaskParams = TaskParams(), solver: SolverParams = SolverParams(),
+                  plan_params: PlanParams = PlanParams(), campaign: CampaignParams = CampaignParams(),
+                  environment: Environment | None = None, workers: int = 1,
+                  progress: Callable[[str, float], None] | None = None) -> Campaign:
+    """Stations along a rail for the SLDs of `cloud` (made with `params`), bases (k, 4, 4) at
+    distances `along` (k,) m, and a plan for each; see the module docstring. progress(stage,
+    fraction) reports "reach", then "stations"."""
+    report = progress or (lambda stage, fraction: None)
+    env = environment or Environment(cloud.points, solver.octree_resolution)
+    reach = reachability(slds.centres, slds.normals, robot, env, bases, task, solver, workers,
+                         progress=lambda f: report("reach", f))
+    chosen = minimum_cover(reach.posable, campaign.cover_time_limit)
+    chosen = chosen[np.argsort(along[chosen], kind="stable")]
+    station = assign(reach.posable[chosen], slds.centres, bases[chosen], campaign.neighbour_radius)
+    original = robot.T_world_base.copy()
+    stations = []
+    try:
+        for s, b in enumerate(chosen):
+            report("stations", s / max(len(chosen), 1))
+            ids = np.flatnonzero(station == s)
+            at = np.searchsorted(reach.tried[b], ids)  # every id was tried (and posed) at b
+            robot.T_world_base = bases[b]
+            pipeline = Pipeline(cloud, robot, task, solver, plan_params, environment=env)
+            share = slds.take(ids)
+            pipeline.reuse_poses(params, share, reach.poses[b].take(at))
+            result = pipeline.run(params, optimise=campaign.optimise)
+            stations.append(Station(int(b), bases[b].copy(), float(along[b]), ids, share, result))
+    finally:
+        robot.T_world_base = original
+    report("stations", 1.0)
+    return Campaign(tuple(stations), reach, station)
+
+
+@dataclass(frozen=True)
+class _Discs:
+    centres: np.ndarray
+    normals: np.ndarray

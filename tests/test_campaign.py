@@ -1,0 +1,168 @@
+"""Campaigns: candidate bases on a rail, the set cover against brute force, one station per SLD.
+
+The span here is a 3 m web with two stiffener ribs in front of a rail; every check has an
+independent truth: brute-force covers over all subsets of candidates, the partition of the SLDs,
+an independent FK re-check of station poses at their own base, the written files read back.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sldseg.core.campaign.cover import minimum_cover
+from sldseg.core.campaign.export import CAMPAIGN_FILE, write_campaign
+from sldseg.core.campaign.rail import RailError, rail_bases
+from sldseg.core.campaign.stations import plan_campaign, reachability
+from sldseg.core.clouds.cloud import Cloud
+from sldseg.core.clouds.sld import generate_slds
+from sldseg.core.params import Params
+from sldseg.core.plans.export import load_plan
+from sldseg.core.robot.environment import Environment
+from sldseg.core.robot.model import Robot
+from sldseg.core.robot.task import TaskParams
+from tests.robot_checks import independent_aim
+
+PARAMS = Params(radius=0.06)
+RAIL = (np.array([0.0, 0.0, 0.0]), np.array([3.0, 0.0, 0.0]))
+
+
+def span_cloud(length: float = 3.0, seed: int = 0) -> Cloud:
+    """A web at y = 1.05 m (z 0.2 to 1.2 m, facing -y) with ribs 0.18 m deep every 1.2 m from x = 0.6 m."""
+    rng = np.random.default_rng(seed)
+    n = int(length * 6000)
+    pts = [np.c_[rng.uniform(0, length, n), np.full(n, 1.05), rng.uniform(0.2, 1.2, n)]]
+    nrm = [np.tile([0.0, -1.0, 0.0], (n, 1))]
+    for xr in np.arange(0.6, length, 1.2):
+        for side in (-1.0, 1.0):
+            x = np.full(1500, xr + side * 0.008)
+            pts.append(np.c_[x, rng.uniform(0.87, 1.05, 1500), rng.uniform(0.2, 1.2, 1500)])
+            nrm.append(np.tile([side, 0.0, 0.0], (1500, 1)))
+    return Cloud(points=np.vstack(pts), normals=np.vstack(nrm), path=Path("span.ply"), source_format="ply")
+
+
+@pytest.fixture(scope="module")
+def span():
+    cloud = span_cloud()
+    slds = generate_slds(cloud.points, cloud.normals, PARAMS)
+    bases, along = rail_bases(*RAIL, 0.5, slds.centres.mean(axis=0))
+    robot = Robot.default()
+    env = Environment(cloud.points)
+    campaign = plan_campaign(cloud, slds, robot, bases, along, PARAMS, environment=env)
+    return cloud, slds, robot, env, bases, along, campaign
+
+
+def _brute_force_size(posable: np.ndarray) -> int:
+    need = posable.any(axis=0)
+    for size in range(posable.shape[0] + 1):
+        for rows in itertools.combinations(range(posable.shape[0]), size):
+            if np.array_equal(posable[list(rows)].any(axis=0) | ~need, np.ones(posable.shape[1], bool)):
+                return size
+    raise AssertionError("unreachable")
+
+
+def test_minimum_cover_matches_brute_force_on_random_instances():
+    rng = np.random.default_rng(0)
+    for _ in range(60):
+        k, m = int(rng.integers(1, 9)), int(rng.integers(1, 30))
+        posable = rng.uniform(size=(k, m)) < rng.uniform(0.1, 0.6)
+        chosen = minimum_cover(posable)
+        assert np.array_equal(posable[chosen].any(axis=0), posable.any(axis=0))
+        assert len(chosen) == _brute_force_size(posable)
+    assert len(minimum_cover(np.zeros((3, 5), bool))) == 0
+
+
+def test_rail_bases_span_the_rail_and_face_the_structure():
+    bases, along = rail_bases(*RAIL, 0.45, np.array([1.5, 1.0, 0.5]))
+    assert along[0] == 0.0 and math.isclose(along[-1], 3.0) and np.all(np.diff(along) <= 0.45 + 1e-12)
+    np.testing.assert_allclose(bases[:, :3, 3], np.c_[along, np.zeros((len(along), 2))], atol=1e-12)
+    np.testing.assert_allclose(bases[:, :3, 0], np.tile([0.0, 1.0, 0.0], (len(along), 1)), atol=1e-12)  # faces +y
+    flipped, _ = rail_bases(*RAIL, 0.45, np.array([1.5, -1.0, 0.5]))
+    np.testing.assert_allclose(flipped[:, :3, 0], np.tile([0.0, -1.0, 0.0], (len(along), 1)), atol=1e-12)
+    with pytest.raises(RailError):
+        rail_bases(RAIL[0], RAIL[0] + [0.0, 0.0, 1.0], 0.5, np.zeros(3))
+    with pytest.raises(RailError):
+        rail_bases(*RAIL, 0.0, np.zeros(3))
+
+
+def test_every_coverable_sld_is_in_exactly_one_station_with_the_fewest_stations(span):
+    cloud, slds, robot, env, bases, along, campaign = span
+    posable = campaign.reach.posable
+    coverable = posable.any(axis=0)
+    assert coverable.mean() > 0.95
+    assert len(campaign.stations) == _brute_force_size(posable) >= 2  # one base cannot reach 3 m of web
+    ids = np.concatenate([s.ids for s in campaign.stations])
+    assert len(ids) == len(np.unique(ids))
+    np.testing.assert_array_equal(np.sort(ids), np.flatnonzero(coverable))
+    assert campaign.n_covered == campaign.n_coverable  # every SLD posed by its own station
+    assert [s.along for s in campaign.stations] == sorted(s.along for s in campaign.stations)
+    for k, s in enumerate(campaign.stations):
+        np.testing.assert_array_equal(campaign.station_of[s.ids], k)
+        assert posable[s.candidate, s.ids].all()
+    # Segments stay with one station: most neighbours (within 0.12 m) share their station.
+    from scipy.spatial import cKDTree
+
+    pairs = cKDTree(slds.centres).query_pairs(0.12, output_type="ndarray")
+    both = (campaign.station_of[pairs[:, 0]] >= 0) & (campaign.station_of[pairs[:, 1]] >= 0)
+    same = campaign.station_of[pairs[both, 0]] == campaign.station_of[pairs[both, 1]]
+    assert same.mean() > 0.9
+
+
+def test_station_poses_check_out_at_their_own_base(span):
+    cloud, slds, robot, env, bases, along, campaign = span
+    task = TaskParams()
+    original = robot.T_world_base.copy()
+    try:
+        for s in campaign.stations:
+            robot.T_world_base = s.T_world_base
+            q = s.result.poses.q
+            for i in range(0, len(s.ids), 11):
+                dist, ang, miss = independent_aim(robot, q[i], slds.centres[s.ids[i]], slds.normals[s.ids[i]])
+                assert task.standoff_min - 1e-6 <= dist <= task.standoff_max + 1e-6
+                assert ang <= task.max_angle + 1e-6 and miss <= task.aim_tolerance and robot.within_limits(q[i])
+    finally:
+        robot.T_world_base = original
+
+
+def test_reachability_is_the_same_with_two_workers(span):
+    cloud, slds, robot, env, bases, along, campaign = span
+    two = reachability(slds.centres, slds.normals, robot, env, bases, workers=2)
+    np.testing.assert_array_equal(two.posable, campaign.reach.posable)
+    np.testing.assert_array_equal(two.reason, campaign.reach.reason)
+    for a, b in zip(two.poses, campaign.reach.poses):
+        np.testing.assert_array_equal(a.q, b.q)
+
+
+def test_campaign_files_hold_every_station_plan(span, tmp_path):
+    cloud, slds, robot, env, bases, along, campaign = span
+    path = write_campaign(campaign, robot, RAIL, tmp_path, len(cloud.points), PARAMS, TaskParams(), "span.ply")
+    doc = json.loads(path.read_text())
+    assert path.name == CAMPAIGN_FILE and doc["totals"]["stations"] == len(campaign.stations)
+    assert doc["coverage"]["covered"] == doc["coverage"]["coverable"] == campaign.n_coverable
+    ids = []
+    for s, station in zip(doc["stations"], campaign.stations):
+        plan = load_plan(tmp_path / s["folder"] / "plan.json")
+        assert plan["n_slds"] == s["n_slds"] == len(station.ids)
+        np.testing.assert_allclose(plan["robot"]["T_world_base"], station.T_world_base)
+        ids += s["sld_ids"]
+    assert sorted(ids + doc["unposed"]["sld_ids"]) == list(range(len(slds)))
+    assert len(doc["unposed"]["sld_ids"]) == len(doc["unposed"]["reasons"])
+
+
+def test_cli_writes_a_campaign(tmp_path):
+    from sldseg.app.cli import main
+
+    cloud = span_cloud(length=2.0)
+    path = tmp_path / "span.xyzn"
+    np.savetxt(path, np.c_[cloud.points, cloud.normals], fmt="%.5f")
+    out = tmp_path / "campaign"
+    assert main(["campaign", str(path), "--radius", "0.06", "--rail", "0", "0", "0", "2", "0", "0",
+                 "--spacing", "0.5", "--workers", "1", "--out", str(out)]) == 0
+    doc = json.loads((out / CAMPAIGN_FILE).read_text())
+    assert doc["totals"]["stations"] >= 1 and doc["coverage"]["share"] == 1.0
+    assert all((out / s["folder"] / "plan.json").is_file() for s in doc["stations"])
