@@ -35,6 +35,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="candidate bases along the rail at most this far apart (default 0.5 m)")
     p.add_argument("--yaw", type=float, default=None, metavar="DEG",
                    help="base yaw about z (default: square to the rail, facing the SLDs)")
+    p.add_argument("--cluster", default=None, metavar="ADDRESS",
+                   help="try the candidate bases on the Dask scheduler at ADDRESS (e.g. tcp://10.0.0.5:8786) "
+                        "instead of local processes; start its workers with --nthreads 1")
     p.add_argument("--optimise", action="store_true",
                    help="also run the routing solver and the blast coverage for each station (slower)")
     p.add_argument("--out", type=Path, required=True, metavar="DIR",
@@ -69,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
     t1 = time.perf_counter()
     campaign = plan_campaign(cloud, slds, robot, bases, along, params, task,
                              campaign=CampaignParams(spacing=args.spacing, optimise=args.optimise),
-                             workers=args.workers, progress=_progress)
+                             workers=args.workers, cluster=args.cluster, progress=_progress)
     t2 = time.perf_counter()
     path = write_campaign(campaign, robot, (start, end), args.out, len(cloud.points), params, task,
                           cloud_name=args.cloud.name, cloud_sha256=PlanContext.cloud_digest(args.cloud))
@@ -92,7 +95,8 @@ def run(args: argparse.Namespace) -> int:
         print("no station        " + ", ".join(f"{STATUS_NAMES[c]} {int((reasons == c).sum())}"
                                               for c in np.unique(reasons)))
     print(f"wrote             {path} and {len(campaign.stations)} plan folders")
-    print(f"time              SLDs {t1 - t0:.1f} s, campaign {t2 - t1:.1f} s ({args.workers} workers)")
+    where = f"on {args.cluster}" if args.cluster else f"{args.workers} workers"
+    print(f"time              SLDs {t1 - t0:.1f} s, campaign {t2 - t1:.1f} s ({where})")
     return 0
 
 

@@ -166,3 +166,24 @@ def test_cli_writes_a_campaign(tmp_path):
     doc = json.loads((out / CAMPAIGN_FILE).read_text())
     assert doc["totals"]["stations"] >= 1 and doc["coverage"]["share"] == 1.0
     assert all((out / s["folder"] / "plan.json").is_file() for s in doc["stations"])
+
+
+def test_reachability_on_a_local_dask_cluster_is_the_same(span):
+    from distributed import LocalCluster
+
+    cloud, slds, robot, env, bases, along, campaign = span
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        on = reachability(slds.centres, slds.normals, robot, env, bases, cluster=cluster.scheduler_address)
+    np.testing.assert_array_equal(on.posable, campaign.reach.posable)
+    np.testing.assert_array_equal(on.reason, campaign.reach.reason)
+    for a, b in zip(on.poses, campaign.reach.poses):
+        np.testing.assert_array_equal(a.q, b.q)
+    np.testing.assert_allclose(robot.T_world_base, np.eye(4))  # the caller's robot stays where it was
+
+
+def test_no_scheduler_is_a_clear_error(span):
+    from sldseg.core.campaign.cluster import select_on_cluster
+
+    cloud, slds, robot, env, bases, along, campaign = span
+    with pytest.raises(ValueError, match="no Dask scheduler answers at tcp://127.0.0.1:9"):
+        select_on_cluster("tcp://127.0.0.1:9", robot, env, [], TaskParams(), None, timeout=1.0)

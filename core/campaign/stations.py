@@ -102,11 +102,13 @@ class Campaign:
 
 def reachability(centres: np.ndarray, normals: np.ndarray, robot: Robot, env: Environment, bases: np.ndarray,
                  task: TaskParams = TaskParams(), solver: SolverParams = SolverParams(),
-                 workers: int | PosePool = 1, progress: Callable[[float], None] | None = None) -> Reachability:
+                 workers: int | PosePool = 1, progress: Callable[[float], None] | None = None,
+                 cluster: str | None = None) -> Reachability:
     """Pose selection for SLDs (centres, normals (m, 3)) at each base (k, 4, 4), after the reach bound.
 
-    workers: processes (or a running `PosePool` for this robot and environment); the answer is the
-    same for any number. The robot is left at its base. progress as `select_poses`'.
+    workers: processes (or a running `PosePool` for this robot and environment); cluster: the
+    address of a Dask scheduler to run on instead. The answer is the same either way and for any
+    number of workers. The robot is left at its base. progress as `select_poses`'.
     """
     original = robot.T_world_base.copy()
     tried = []
@@ -117,6 +119,11 @@ def reachability(centres: np.ndarray, normals: np.ndarray, robot: Robot, env: En
     finally:
         robot.T_world_base = original
     jobs = [(T, centres[ids], normals[ids]) for T, ids in zip(bases, tried)]
+    if cluster is not None:
+        from sldseg.core.campaign.cluster import select_on_cluster
+
+        return _reachability(bases, tried, select_on_cluster(cluster, robot, env, jobs, task, solver, progress),
+                             len(centres))
     own = isinstance(workers, int) and workers > 1
     pool = PosePool(robot, env, workers) if own else workers
     try:
@@ -136,7 +143,10 @@ def reachability(centres: np.ndarray, normals: np.ndarray, robot: Robot, env: En
     finally:
         if own:
             pool.close()
-    m = len(centres)
+    return _reachability(bases, tried, poses, len(centres))
+
+
+def _reachability(bases: np.ndarray, tried: list[np.ndarray], poses: list[Poses], m: int) -> Reachability:
     posable = np.zeros((len(bases), m), dtype=bool)
     depth = np.zeros(m, dtype=np.int64)
     reason = np.full(m, Status.OUT_OF_REACH, dtype=np.int8)
@@ -168,15 +178,16 @@ def assign(posable: np.ndarray, centres: np.ndarray, bases: np.ndarray, radius: 
 def plan_campaign(cloud: Cloud, slds: SLDs, robot: Robot, bases: np.ndarray, along: np.ndarray,
                   params: Params = Params(), task: TaskParams = TaskParams(), solver: SolverParams = SolverParams(),
                   plan_params: PlanParams = PlanParams(), campaign: CampaignParams = CampaignParams(),
-                  environment: Environment | None = None, workers: int = 1,
+                  environment: Environment | None = None, workers: int = 1, cluster: str | None = None,
                   progress: Callable[[str, float], None] | None = None) -> Campaign:
     """Stations along a rail for the SLDs of `cloud` (made with `params`), bases (k, 4, 4) at
-    distances `along` (k,) m, and a plan for each; see the module docstring. progress(stage,
-    fraction) reports "reach", then "stations"."""
+    distances `along` (k,) m, and a plan for each; see the module docstring. Candidates are tried in
+    `workers` local processes or on the Dask scheduler at `cluster`. progress(stage, fraction)
+    reports "reach", then "stations"."""
     report = progress or (lambda stage, fraction: None)
     env = environment or Environment(cloud.points, solver.octree_resolution)
     reach = reachability(slds.centres, slds.normals, robot, env, bases, task, solver, workers,
-                         progress=lambda f: report("reach", f))
+                         progress=lambda f: report("reach", f), cluster=cluster)
     chosen = minimum_cover(reach.posable, campaign.cover_time_limit)
     chosen = chosen[np.argsort(along[chosen], kind="stable")]
     station = assign(reach.posable[chosen], slds.centres, bases[chosen], campaign.neighbour_radius)
