@@ -363,9 +363,9 @@ def test_missing_file(tmp_path):
 
 
 def test_unknown_extension_lists_known_ones(tmp_path):
-    p = tmp_path / "scan.e57"
+    p = tmp_path / "scan.fls"  # FARO's native scan format: not read, E57 is
     p.write_text("1 2 3\n")
-    with pytest.raises(CloudError, match=err(p, r"unknown file extension '\.e57'.*\.laz.*\.ply.*\.xyz")):
+    with pytest.raises(CloudError, match=err(p, r"unknown file extension '\.fls'.*\.e57.*\.laz.*\.ply.*\.xyz")):
         load_cloud(p)
 
 

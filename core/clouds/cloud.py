@@ -11,6 +11,11 @@ Readers:
   to float32, drops vertices no face uses and cannot read a vertex-only OBJ. ``vn`` is ignored.
 - Text (``.xyz .xyzn .pts .txt``), ``.npy``, ``.npz``: numpy.
 - LAS/LAZ: laspy (LAZ through lazrs); scaled coordinates as float64.
+- E57: pye57 (libE57Format). Every scan (``data3D`` entry) is read, chunk by chunk, and moved by
+  its pose (rotation quaternion, translation) into the file's common frame; a scan stored only in
+  spherical coordinates (range, azimuth, elevation) is converted to cartesian in its own frame
+  first. Points flagged invalid (``cartesianInvalidState`` / ``sphericalInvalidState`` not 0) count
+  as NaN rows, below. Intensity, colour and the 2-D images are ignored; E57 has no normals.
 
 Meshes (faces in a PLY, OBJ or STL) whose vertices are too sparse for the SLD radius μ (CAD
 models: a plate of 12 triangles) are replaced by points sampled uniformly on their triangles,
@@ -52,7 +57,7 @@ log = logging.getLogger(__name__)
 FORMATS: dict[str, str] = {
     ".ply": "ply", ".pcd": "pcd", ".obj": "obj", ".stl": "stl",
     ".xyz": "xyz", ".xyzn": "xyzn", ".pts": "pts", ".txt": "txt",
-    ".npy": "npy", ".npz": "npz", ".las": "las", ".laz": "laz",
+    ".npy": "npy", ".npz": "npz", ".las": "las", ".laz": "laz", ".e57": "e57",
 }
 _MAX_BAD_NORMALS = 0.01  # fraction of invalid normal rows above which normals are dropped
 _UNIT_TOL = 0.01  # |‖n‖ - 1| below which a text row's columns 4-6 count as a unit vector
@@ -64,11 +69,13 @@ _VERTEX_DENSITY = 2  # vertices per n_min in a disc of radius μ for a mesh's ve
 _SAMPLE_DENSITY = 4  # sampled points per n_min in a disc of radius μ
 _MAX_SAMPLES = 5_000_000  # most points sampled on a mesh
 _SAMPLE_SEED = 0
+_E57_CHUNK = 1 << 16  # points read from an E57 scan at a time (1.5 MB of buffers)
 #: Leading bytes of formats a mis-named file often is, for the error message.
 _MAGIC = {
     b"\x89PNG": "a PNG image", b"\xff\xd8\xff": "a JPEG image", b"GIF8": "a GIF image", b"%PDF": "a PDF document",
     b"PK\x03\x04": "a ZIP archive (e.g. .npz)", b"\x1f\x8b": "a gzip file", b"\x93NUMPY": "a NPY array",
-    b"LASF": "a LAS file", b"ply": "a PLY file", b"solid": "an ASCII STL file", b"\x7fELF": "an executable",
+    b"LASF": "a LAS file", b"ASTM-E57": "an E57 file", b"ply": "a PLY file", b"solid": "an ASCII STL file",
+    b"\x7fELF": "an executable",
 }
 
 
@@ -665,8 +672,162 @@ def _read_las(path: Path, fmt: str):
     return points, None, None
 
 
+# ------------------------------------------------------------------------------------------- e57
+
+
+_E57_CARTESIAN = ("cartesianX", "cartesianY", "cartesianZ")
+_E57_SPHERICAL = ("sphericalRange", "sphericalAzimuth", "sphericalElevation")
+
+
+def _e57_error(path: Path, e: Exception) -> CloudError:
+    """A libE57 exception as a `CloudError`: its first line (the rest is libE57's debug context)."""
+    first = (str(e).strip().splitlines() or [type(e).__name__])[0]
+    return CloudError(f"{path}: cannot read E57 file: {first}")
+
+
+def _e57_record_bits(prototype) -> int:
+    """Fewest bits a record of a compressed vector takes in the file: the sum over its numeric fields.
+
+    libE57 packs an integer (or scaled integer) field in ceil(log2(max - min + 1)) bits and a float in
+    32 or 64; packet headers only add to this, so it bounds from below what n records need.
+    """
+    from pye57 import libe57
+    from pye57.utils import get_node
+
+    bits = 0
+    for k in range(prototype.childCount()):
+        node = get_node(prototype, k)
+        if isinstance(node, libe57.FloatNode):
+            bits += 32 if node.precision() == libe57.FloatPrecision.E57_SINGLE else 64
+        elif isinstance(node, libe57.IntegerNode | libe57.ScaledIntegerNode):
+            bits += max(0, int(node.maximum()) - int(node.minimum())).bit_length()
+    return bits
+
+
+def _e57_pose(path: Path, index: int, node) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """A scan's pose: (rotation matrix or None for none, translation or None), read by element name."""
+    rotation = translation = None
+    if node.isDefined("pose/rotation"):
+        q = np.array([node[f"pose/rotation/{k}"].value() for k in "wxyz"], dtype=np.float64)
+        norm = float(np.linalg.norm(q))
+        if not (math.isfinite(norm) and norm > 1e-12):
+            raise CloudError(f"{path}: scan {index} has an invalid pose rotation quaternion (w, x, y, z) "
+                             f"{tuple(q.tolist())}")
+        if abs(norm - 1.0) > 1e-6:
+            log.info("%s: scan %d: pose quaternion of norm %.9g, normalised", path, index, norm)
+        w, x, y, z = q / norm
+        rotation = np.array([
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ])
+        if np.array_equal(rotation, np.eye(3)):
+            rotation = None
+    if node.isDefined("pose/translation"):
+        translation = np.array([node[f"pose/translation/{k}"].value() for k in "xyz"], dtype=np.float64)
+        if not np.isfinite(translation).all():
+            raise CloudError(f"{path}: scan {index} has a non-finite pose translation {tuple(translation.tolist())}")
+        if not translation.any():
+            translation = None
+    return rotation, translation
+
+
+def _read_e57(path: Path, fmt: str):
+    import pye57
+    from pye57 import libe57
+
+    with open(path, "rb") as f:
+        head = f.read(8)
+    if head != b"ASTM-E57":
+        raise _not_a(path, "E57", head)
+    try:
+        e57 = pye57.E57(str(path))  # checks the file's length and, as it reads, every page's checksum
+    except libe57.E57Exception as e:
+        raise _e57_error(path, e) from None
+    try:
+        with e57:
+            return _read_e57_scans(path, e57), None, None
+    except libe57.E57Exception as e:
+        raise _e57_error(path, e) from None
+
+
+def _read_e57_scans(path: Path, e57) -> np.ndarray:
+    """All scans' points (n, 3) in the file's frame; invalid-state points as NaN rows."""
+    from pye57 import libe57
+
+    size = path.stat().st_size
+    scans, need = [], 0
+    for i in range(e57.scan_count):  # headers first: nothing is allocated before every count is checked
+        header = e57.get_header(i)
+        name = header["name"].value() if header.node.isDefined("name") else ""
+        fields = header.point_fields
+        if all(f in fields for f in _E57_CARTESIAN):
+            coords, state = _E57_CARTESIAN, "cartesianInvalidState"
+        elif all(f in fields for f in _E57_SPHERICAL):
+            coords, state = _E57_SPHERICAL, "sphericalInvalidState"
+        else:
+            raise CloudError(f"{path}: scan {i} ({name!r}) has neither cartesian (cartesianX/Y/Z) nor spherical "
+                             f"(sphericalRange/Azimuth/Elevation) coordinates; its fields are {fields}")
+        n = int(header.point_count)
+        bits = _e57_record_bits(libe57.StructureNode(header.points.prototype()))
+        if n and bits == 0:
+            raise CloudError(f"{path}: scan {i} ({name!r}) declares {n} points whose every field is constant "
+                             "(0 bits per point): refused, the file cannot bound such a count")
+        need += -(-n * bits // 8)
+        if need > size:
+            raise CloudError(f"{path}: truncated or lying E57 file: scan {i} ({name!r}) declares {n} points of at "
+                             f"least {bits} bits each, so the scans so far need at least {need} bytes, "
+                             f"but the file has {size}")
+        scans.append((i, name, header, n, coords, state if state in fields else None, _e57_pose(path, i, header.node)))
+    total = sum(scan[3] for scan in scans)
+    out = np.empty((total, 3), dtype=np.float64)
+    at, n_invalid = 0, 0
+    for i, name, header, n, coords, state, (rotation, translation) in scans:
+        if n == 0:
+            continue
+        names = [*coords, state] if state else list(coords)
+        data, buffers = e57.make_buffers(names, min(n, _E57_CHUNK))
+        reader = header.points.reader(buffers)
+        got = 0
+        try:
+            while got < n:
+                k = int(reader.read())
+                if k == 0:
+                    break
+                if k > n - got:
+                    raise CloudError(f"{path}: corrupt E57 file: scan {i} ({name!r}) holds more points than "
+                                     f"the {n} its header declares")
+                block = out[at + got: at + got + k]
+                xyz = [data[f][:k] for f in coords]
+                if coords == _E57_SPHERICAL:  # E57's convention (pye57's convert_spherical_to_cartesian too)
+                    r, azimuth, elevation = xyz
+                    flat = r * np.cos(elevation)
+                    xyz = [flat * np.cos(azimuth), flat * np.sin(azimuth), r * np.sin(elevation)]
+                for c in range(3):  # by columns, not `@`: no BLAS threads (slow and erratic on a busy machine)
+                    block[:, c] = xyz[c] if rotation is None else (
+                        rotation[c, 0] * xyz[0] + rotation[c, 1] * xyz[1] + rotation[c, 2] * xyz[2])
+                if translation is not None:
+                    block += translation
+                if state:
+                    invalid = data[state][:k] != 0
+                    block[invalid] = np.nan
+                    n_invalid += int(invalid.sum())
+                got += k
+        finally:
+            reader.close()
+        if got != n:
+            raise CloudError(f"{path}: truncated E57 file: scan {i} ({name!r}) holds {got} points, "
+                             f"its header declares {n}")
+        at += n
+    if n_invalid:
+        log.info("%s: %d of %d E57 points are flagged invalid (no coordinates measured)", path, n_invalid, total)
+    log.info("%s: read %d points from %d E57 scans", path, total, len(scans))
+    return out
+
+
 _READERS = {
     "ply": _read_ply, "pcd": _read_pcd, "stl": _read_stl, "obj": _read_obj,
     "xyz": _read_text, "xyzn": _read_text, "pts": _read_text, "txt": _read_text,
     "npy": _read_npy, "npz": _read_npz, "las": _read_las, "laz": _read_las,
+    "e57": _read_e57,
 }
