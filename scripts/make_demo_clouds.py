@@ -19,19 +19,23 @@ from pathlib import Path
 from sldseg.core.simulation.scan import demo_cloud, write_ply
 from sldseg.core.simulation.scenes import SCENE_NAMES
 
+#: The scenes with a demo cloud in assets/scenes (the paper's three experiments; the span has none).
+BUNDLED = ("channel", "corrugated", "ribbed_girder")
+
 OUT_DIR = Path(__file__).resolve().parent.parent / "assets" / "scenes"
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("scenes", nargs="*", metavar="SCENE",
-                        help=f"scenes to regenerate (default all: {' '.join(SCENE_NAMES)})")
+                        help=f"scenes to regenerate (default the bundled three: {' '.join(BUNDLED)}; "
+                             f"known: {' '.join(SCENE_NAMES)})")
     parser.add_argument("--out-dir", type=Path, default=OUT_DIR)
     args = parser.parse_args(argv)
     unknown = sorted(set(args.scenes) - set(SCENE_NAMES))
     if unknown:
         parser.error(f"unknown scene(s) {', '.join(unknown)}; known: {', '.join(SCENE_NAMES)}")
-    for name in args.scenes or SCENE_NAMES:
+    for name in args.scenes or BUNDLED:
         scene, cloud = demo_cloud(name)
         path = write_ply(cloud, args.out_dir / f"{name}.ply", scene)
         # The robot's base as the scene places it, for the app (app.session.base_pose_for).

@@ -21,12 +21,22 @@ from sldseg.core.simulation.scan import (
     crop,
     demo_cloud,
     fuse,
+    merge,
     read_ply_labels,
     scan,
+    scan_stations,
     sweep_configurations,
     write_ply,
 )
-from sldseg.core.simulation.scenes import PARTS, SCENE_NAMES, ChannelParams, make_scene
+from sldseg.core.simulation.scenes import (
+    PARTS,
+    SCENE_NAMES,
+    ChannelParams,
+    GirderSpanParams,
+    girder_span,
+    girder_span_ribs,
+    make_scene,
+)
 
 ASSETS = Path(__file__).resolve().parent.parent / "assets" / "scenes"
 #: The paper's fused clouds (section 4) and the SLDs it made from them.
@@ -191,7 +201,7 @@ def test_ply_round_trip_through_load_cloud(tmp_path, channel):
 
 def test_bundled_demo_clouds_match_the_code_and_the_paper():
     """The PLYs are float32: positions match the code's float64 to float32 rounding (< 1e-6 m)."""
-    for name in SCENE_NAMES:
+    for name in PAPER:  # the paper's three experiments; the span has no bundled cloud
         scene, cloud = demo_cloud(name)
         bundled = load_cloud(ASSETS / f"{name}.ply")
         assert len(bundled) == len(cloud), f"{name}: rerun scripts/make_demo_clouds.py"
@@ -231,3 +241,115 @@ def test_a_robot_without_the_flange_frame_is_refused_not_crashed():
     robot.nozzle_mount = "no_such_flange"
     with pytest.raises(ScanError, match="no flange frame 'no_such_flange'"):
         sensor_poses(robot, np.zeros((1, 6)), np.eye(4))
+
+
+# ------------------------------------------------------------------------------ the span
+
+#: A short span for fast tests: 4 m, three stations at x = 0 and ±1.5 m, ribs at 0 and ±1.2 m.
+SHORT = GirderSpanParams(length=4.0)
+
+
+@pytest.fixture(scope="module")
+def short_span():
+    return girder_span(SHORT)
+
+
+@pytest.fixture(scope="module")
+def span_clean(short_span):
+    return scan(short_span, params=NOISELESS)
+
+
+def test_span_scan_merges_the_stations_in_the_world_frame(short_span, span_clean):
+    s, clean = short_span, span_clean
+    assert len(s.stations) == 3 and np.array_equal(clean.bases, np.stack(s.stations))
+    assert len(clean.configurations) == 3 * len(s.viewpoints) * 61 == len(clean.line_station)
+    assert np.array_equal(clean.line_station[clean.line], clean.station)
+    assert distance_to_mesh(s, clean.points).max() < 1e-6
+    for b, T in enumerate(s.stations):
+        mine = clean.station == b
+        assert mine.mean() > 0.2  # every station contributes
+        # Their sensors ride on the robot at that station.
+        assert np.linalg.norm(clean.origins[mine] - T[:3, 3], axis=1).max() < 1.6
+        # ... and their points follow equation 3 with that station's base.
+        robot = Robot.default(T)
+        fid = robot.model.getFrameId("tool0")
+        for i in np.random.default_rng(b).choice(np.nonzero(mine)[0], 5, replace=False):
+            pin.forwardKinematics(robot.model, robot.data, clean.configurations[clean.line[i]])
+            pin.updateFramePlacements(robot.model, robot.data)
+            T_0s = T @ robot.data.oMf[fid].homogeneous @ np.asarray(NOISELESS.T_flange_sensor)
+            r, th = clean.ranges[i], clean.bearings[i]
+            assert np.allclose(clean.points[i], (T_0s @ [0.0, -r * math.sin(th), r * math.cos(th), 1.0])[:3],
+                               atol=1e-12)
+    # With range noise the points stay within the noise band of the surfaces.
+    sigma = COARSE.range_noise
+    noisy = scan(s, params=COARSE)
+    assert set(np.unique(noisy.station)) == {0, 1, 2}
+    assert distance_to_mesh(s, noisy.points).max() < 6 * sigma + 0.001
+
+
+def test_span_scan_sees_every_rib_on_the_robot_side(short_span, span_clean):
+    s, clean = short_span, span_clean
+    n = s.normals[clean.triangle]
+    rib = s.labels[clean.triangle] == "rib"
+    for xr in girder_span_ribs(SHORT):
+        near = rib & (np.abs(clean.points[:, 0] - xr) < SHORT.rib_thickness)
+        for face in ((-1, 0, 0), (1, 0, 0), (0, -1, 0)):
+            assert np.sum(near & np.all(np.isclose(n, face), axis=1)) >= 10, (xr, face)
+    # Every station sees ribs.
+    for b in (0, 1, 2):
+        assert np.sum(rib & (clean.station == b)) > 100
+    # Nothing behind the web or above the deck's underside is seen.
+    z_deck = SHORT.bottom + SHORT.web_depth + SHORT.flange_thickness
+    assert clean.points[:, 1].max() < SHORT.distance + SHORT.web_thickness + SHORT.deck_back + 1e-6
+    assert clean.points[:, 2].max() < z_deck + 1e-6
+
+
+def test_span_fused_station_by_station_is_the_fused_whole_scan(short_span):
+    whole = scan(short_span, params=COARSE, seed=3)
+    parts = list(scan_stations(short_span, params=COARSE, seed=3))
+    assert [len(p) for p in parts] == [int(np.sum(whole.station == b)) for b in (0, 1, 2)]
+    merged = merge(parts)
+    assert np.array_equal(merged.points, whole.points) and np.array_equal(merged.line, whole.line)
+    voxel = 0.02
+    a, b = fuse(whole, voxel), fuse(merge([fuse(p, voxel) for p in parts]), voxel)
+    assert np.array_equal(a.points, b.points) and np.array_equal(a.normals, b.normals)
+    assert np.array_equal(a.station, b.station) and set(np.unique(a.station)) == {0, 1, 2}
+    # A given robot is moved to the stations and back.
+    robot = Robot.default()
+    again = scan(short_span, robot=robot, params=COARSE, seed=3, stations=short_span.stations)
+    assert np.array_equal(again.points, whole.points) and np.array_equal(robot.T_world_base, np.eye(4))
+    # Cropped to the stations' envelopes: their union.
+    cropped = crop(a, short_span.envelopes)
+    inside = np.any([e.contains(a.points) for e in short_span.envelopes], axis=0)
+    assert len(cropped) == inside.sum() > 0 and not np.all(inside)
+
+
+def test_single_station_scans_are_at_the_scene_base(channel, clean):
+    assert np.array_equal(clean.bases, channel.T_world_base[None])
+    assert not clean.station.any() and not clean.line_station.any()
+    with pytest.raises(ScanError, match="no robot stations"):
+        scan(channel, params=COARSE, stations=np.zeros((0, 4, 4)))
+    with pytest.raises(ScanError, match="station 0"):
+        scan(channel, params=COARSE, stations=np.diag([2.0, 1.0, 1.0, 1.0])[None])
+
+
+def test_scan_cli_scans_the_span_along_its_rail(tmp_path, capsys, monkeypatch):
+    import argparse
+
+    from sldseg.app.cli_scan import add_parser, run
+    from sldseg.core.simulation import scenes
+
+    assert "girder_span" in SCENE_NAMES
+    monkeypatch.setitem(scenes._BUILDERS, "girder_span", lambda: girder_span(SHORT))  # the short span
+    parser = argparse.ArgumentParser()
+    add_parser(parser.add_subparsers(dest="command"))
+    out = tmp_path / "span.ply"
+    assert run(parser.parse_args(["scan", "--scene", "girder_span", "--voxel", "0.03", "--out", str(out)])) == 0
+    assert "stations          3" in capsys.readouterr().out
+    scene = girder_span(SHORT)
+    cloud = load_cloud(out)
+    assert cloud.normals is not None and len(cloud) > 1000
+    assert np.all(np.any([e.contains(cloud.points) for e in scene.envelopes], axis=0))
+    assert cloud.points[:, 0].min() < -1.9 and cloud.points[:, 0].max() > 1.9  # the whole span
+    labels = read_ply_labels(out)
+    assert labels["maintain"].mean() > 0.4 and (np.array(PARTS)[labels["part"]] == "rib").any()

@@ -13,13 +13,15 @@ hit is then intersected again with its triangle's plane in float64, so noiseless
 on the mesh to rounding. Returns beyond the maximum range, at grazing incidence, or lost at
 random (dropouts) are discarded; range noise is Gaussian along the ray. Each point keeps the
 normal of the triangle it hit turned towards the sensor that saw it (as the paper orients
-its mesh normals) and that sensor's origin. `fuse` thins the scans of all viewpoints on a
-voxel grid into one map.
+its mesh normals) and that sensor's origin. A scene with several robot stations (a rail) is
+scanned from every viewpoint at every station, in the world frame. `fuse` thins the scans of
+all viewpoints on a voxel grid into one map.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -108,13 +110,27 @@ class Scan:
     """(n,) int64 scene triangle each ray hit: ground truth for part labels and maintenance."""
     configurations: np.ndarray = field(repr=False)
     """(L, 6) rad joint configuration of every scan line."""
+    station: np.ndarray | None = None
+    """(n,) int64 index into ``bases`` of the robot station of each point (default all 0)."""
+    bases: np.ndarray | None = field(default=None, repr=False)
+    """(k, 4, 4) T_world_base of each station (default the identity, one station)."""
+    line_station: np.ndarray | None = field(default=None, repr=False)
+    """(L,) int64 station of every scan line: line l was taken at ``bases[line_station[l]]``."""
+
+    def __post_init__(self) -> None:
+        if self.station is None:
+            object.__setattr__(self, "station", np.zeros(len(self.points), np.int64))
+        if self.bases is None:
+            object.__setattr__(self, "bases", np.eye(4)[None])
+        if self.line_station is None:
+            object.__setattr__(self, "line_station", np.zeros(len(self.configurations), np.int64))
 
     def __len__(self) -> int:
         return len(self.points)
 
     def select(self, mask: np.ndarray) -> Scan:
         """The points where mask (n,) (bool or indices) selects."""
-        per_point = ("points", "normals", "origins", "ranges", "bearings", "line", "view", "triangle")
+        per_point = ("points", "normals", "origins", "ranges", "bearings", "line", "view", "triangle", "station")
         return replace(self, **{k: getattr(self, k)[mask] for k in per_point})
 
 
@@ -182,49 +198,102 @@ def ray_directions(T_world_sensor: np.ndarray, theta: np.ndarray) -> np.ndarray:
 
 
 def scan(scene: Scene, robot: Robot | None = None, viewpoints: np.ndarray | None = None,
-         params: ScanParams = ScanParams(), seed: int = 0) -> Scan:
-    """Scan the scene from each viewpoint (m, 6) rad (default: the scene's) with a joint 5 sweep.
+         params: ScanParams = ScanParams(), seed: int = 0, stations: np.ndarray | None = None) -> Scan:
+    """Scan the scene from each viewpoint (m, 6) rad (default: the scene's) with a joint 5 sweep,
+    at each robot station in turn, into one scan in the world frame.
 
-    robot defaults to `Robot.default` placed at the scene's base pose. The same inputs and seed
-    give the same scan; the noise and dropouts of a ray do not depend on the other rays, so
-    scans that differ only in ``range_noise`` have the same points in the same order.
+    robot defaults to `Robot.default`. stations (k, 4, 4) are the base poses T_world_base to
+    scan from; by default the scene's `stations` when no robot is given (its base pose, for a
+    single-station scene), else the robot's own base pose. The robot is moved to each station
+    and back. The same inputs and seed give the same scan; the noise and dropouts of a ray do
+    not depend on the other rays, so scans that differ only in ``range_noise`` have the same
+    points in the same order. ``merge(list(scan_stations(...)))`` with the same arguments.
     """
-    if robot is None:
-        robot = Robot.default(scene.T_world_base)
+    return merge(list(scan_stations(scene, robot, viewpoints, params, seed, stations)))
+
+
+def scan_stations(scene: Scene, robot: Robot | None = None, viewpoints: np.ndarray | None = None,
+                  params: ScanParams = ScanParams(), seed: int = 0,
+                  stations: np.ndarray | None = None) -> Iterator[Scan]:
+    """The scan of `scan`, one station at a time: yields each station's scan (its own lines,
+    ``station`` its index, ``bases`` all the stations), so a long rail can be fused station by
+    station (`fuse` of the `merge` of the stations' fused scans is `fuse` of the whole scan).
+    All inputs are checked before the first station is scanned; the robot is back at its base
+    pose once the iterator is exhausted or closed."""
+    if stations is None:
+        stations = scene.stations if robot is None else (robot.T_world_base,)
+    bases = np.asarray(stations, dtype=np.float64).reshape(-1, 4, 4)
     vps = scene.viewpoints if viewpoints is None else np.asarray(viewpoints, dtype=np.float64).reshape(-1, 6)
     if len(vps) == 0:
         raise ScanError(f"scene {scene.name!r}: no viewpoints to scan from")
+    if len(bases) == 0:
+        raise ScanError(f"scene {scene.name!r}: no robot stations to scan from")
+    for b, T in enumerate(bases):
+        if not np.all(np.isfinite(T)) or not np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-6) \
+                or np.linalg.det(T[:3, :3]) < 0 or not np.allclose(T[3], (0, 0, 0, 1)):
+            raise ScanError(f"station {b}: T_world_base must be a (4, 4) rigid transform")
+    if robot is None:
+        robot = Robot.default(bases[0])
+    for vp in vps:
+        sweep_configurations(robot, vp, params)  # raises outside the joint limits
+    return _station_scans(scene, robot, vps, bases, params, seed)
+
+
+def _station_scans(scene: Scene, robot: Robot, vps: np.ndarray, bases: np.ndarray, params: ScanParams,
+                   seed: int) -> Iterator[Scan]:
     rng = np.random.default_rng(seed)
     caster = _caster(scene)
     normals = scene.normals  # (t, 3), computed once
     theta = bearings(params)
     T_fs = np.asarray(params.T_flange_sensor)
     cos_max = math.cos(params.max_incidence)
-    chunks, configs, n_lines = [], [], 0
-    for v, vp in enumerate(vps):
-        Q = sweep_configurations(robot, vp, params)
-        T = sensor_poses(robot, Q, T_fs)  # (s, 4, 4)
-        s, k = len(Q), len(theta)
-        noise = rng.standard_normal((s, k)) * params.range_noise
-        kept = rng.random((s, k)) >= params.dropout
-        origin = np.broadcast_to(T[:, None, :3, 3], (s, k, 3)).reshape(-1, 3)
-        direction = ray_directions(T[:, None], theta).reshape(-1, 3)
-        r_true, tri = _cast(caster, scene, normals, origin, direction)
-        nrm = normals[np.maximum(tri, 0)]
-        cos_inc = np.einsum("ij,ij->i", nrm, direction)
-        r = r_true + noise.ravel()
-        ok = (tri >= 0) & kept.ravel() & (np.abs(cos_inc) >= cos_max) \
-            & (r >= params.min_range) & (r <= params.max_range)
-        idx = np.nonzero(ok)[0]
-        line, ray = np.divmod(idx, k)
-        pts = ray_points(T[line], r[idx], theta[ray])
-        n_out = nrm[idx] * -np.sign(cos_inc[idx])[:, None]  # facing the sensor: n · d < 0
-        chunks.append((pts, n_out, origin[idx], r[idx], theta[ray], line + n_lines,
-                       np.full(len(idx), v, np.int64), tri[idx]))
-        configs.append(Q)
-        n_lines += s
-    cols = [np.concatenate(c) for c in zip(*chunks)]
-    return Scan(*cols, configurations=np.vstack(configs))
+    home = robot.T_world_base
+    try:
+        for b, T_base in enumerate(bases):
+            robot.T_world_base = T_base.copy()
+            chunks, configs, n_lines = [], [], 0
+            for v, vp in enumerate(vps):
+                Q = sweep_configurations(robot, vp, params)
+                T = sensor_poses(robot, Q, T_fs)  # (s, 4, 4)
+                s, k = len(Q), len(theta)
+                noise = rng.standard_normal((s, k)) * params.range_noise
+                kept = rng.random((s, k)) >= params.dropout
+                origin = np.broadcast_to(T[:, None, :3, 3], (s, k, 3)).reshape(-1, 3)
+                direction = ray_directions(T[:, None], theta).reshape(-1, 3)
+                r_true, tri = _cast(caster, scene, normals, origin, direction)
+                nrm = normals[np.maximum(tri, 0)]
+                cos_inc = np.einsum("ij,ij->i", nrm, direction)
+                r = r_true + noise.ravel()
+                ok = (tri >= 0) & kept.ravel() & (np.abs(cos_inc) >= cos_max) \
+                    & (r >= params.min_range) & (r <= params.max_range)
+                idx = np.nonzero(ok)[0]
+                line, ray = np.divmod(idx, k)
+                pts = ray_points(T[line], r[idx], theta[ray])
+                n_out = nrm[idx] * -np.sign(cos_inc[idx])[:, None]  # facing the sensor: n · d < 0
+                chunks.append((pts, n_out, origin[idx], r[idx], theta[ray], line + n_lines,
+                               np.full(len(idx), v, np.int64), tri[idx]))
+                configs.append(Q)
+                n_lines += s
+            cols = [np.concatenate(c) for c in zip(*chunks)]
+            yield Scan(*cols, configurations=np.vstack(configs), station=np.full(len(cols[0]), b, np.int64),
+                       bases=bases.copy(), line_station=np.full(n_lines, b, np.int64))
+    finally:
+        robot.T_world_base = home
+
+
+def merge(scans: Sequence[Scan]) -> Scan:
+    """One scan of the scans of `scan_stations` (or their `fuse` or `crop`), in order: their
+    points concatenated, scan lines renumbered into the stacked configurations."""
+    if len(scans) == 0:
+        raise ScanError("no scans to merge")
+    if len(scans) == 1:
+        return scans[0]
+    offsets = np.cumsum([0] + [len(s.configurations) for s in scans[:-1]])
+    per_point = ("points", "normals", "origins", "ranges", "bearings", "line", "view", "triangle", "station")
+    cols = {k: np.concatenate([getattr(s, k) for s in scans]) for k in per_point}
+    cols["line"] = np.concatenate([s.line + o for s, o in zip(scans, offsets)])
+    return Scan(**cols, configurations=np.vstack([s.configurations for s in scans]), bases=scans[0].bases,
+                line_station=np.concatenate([s.line_station for s in scans]))
 
 
 def _caster(scene: Scene):
@@ -286,16 +355,22 @@ def fuse(scans: Scan, voxel: float) -> Scan:
     return scans.select(order[first])
 
 
-def crop(scans: Scan, envelope: Envelope) -> Scan:
-    """The points of a scan inside the envelope."""
-    return scans.select(envelope.contains(scans.points))
+def crop(scans: Scan, envelope: Envelope | Sequence[Envelope]) -> Scan:
+    """The points of a scan inside the envelope, or inside any of several (a scene's
+    ``envelopes``, one per robot station)."""
+    if isinstance(envelope, Envelope):
+        return scans.select(envelope.contains(scans.points))
+    inside = np.zeros(len(scans), dtype=bool)
+    for e in envelope:
+        inside |= e.contains(scans.points)
+    return scans.select(inside)
 
 
 def demo_cloud(name: str, params: ScanParams = ScanParams(), seed: int = 0) -> tuple[Scene, Scan]:
-    """The bundled demo cloud of a scene: scanned from its viewpoints, fused at its
-    ``map_voxel`` and cropped to its work envelope. Returns (scene, cloud)."""
+    """The bundled demo cloud of a scene: scanned from its viewpoints at each of its stations,
+    fused at its ``map_voxel`` and cropped to its stations' work envelopes. Returns (scene, cloud)."""
     scene = make_scene(name)
-    return scene, crop(fuse(scan(scene, params=params, seed=seed), scene.map_voxel), scene.envelope)
+    return scene, crop(fuse(scan(scene, params=params, seed=seed), scene.map_voxel), scene.envelopes)
 
 
 # ------------------------------------------------------------------------------ files

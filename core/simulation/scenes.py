@@ -6,12 +6,16 @@
   (experiment 2).
 - `ribbed_girder`: the side of a main plate girder with two vertical stiffener ribs, the robot
   in front (experiment 3).
+- `girder_span`: a whole 20 m plate girder span with stiffener ribs every 1.2 m under a deck
+  slab, maintained from robot stations every 1.5 m along a rail in front of it.
 
 Everything is in the world frame, metres, z up. Each part is a closed prism (a cross-section
 extruded along an axis) whose triangles wind counter-clockwise seen from outside, so face
 normals point out of the steel. Each triangle carries a part label (`PARTS`) and whether it is
 a surface to be maintained. A `Scene` also carries the robot's base pose, the work envelope
-the demo clouds are cropped to and the scanning viewpoints of `sldseg.core.simulation.scan`.
+the demo clouds are cropped to and the scanning viewpoints of `sldseg.core.simulation.scan`;
+a scene maintained from several robot stations (`girder_span`) also lists every station's
+base pose and work envelope (`Scene.stations`, `Scene.envelopes`).
 """
 
 from __future__ import annotations
@@ -144,6 +148,43 @@ class RibbedGirderParams:
     """x range and z range (m) of the girder side this station maintains."""
 
 
+@dataclass(frozen=True)
+class GirderSpanParams:
+    """A whole span: a plate girder along world x under a deck slab, with vertical stiffener
+    ribs on its front, maintained from robot stations along a rail in front of it.
+
+    The girder is centred on x = 0 with the web's front face at y = distance. The rail runs
+    along x at y = 0; a robot base stands on it every `station_spacing`, turned to face +y
+    (the web), each station maintaining the girder over its own `station_spacing` of x.
+    """
+
+    length: float = 20.0
+    """Length of the span along x (m)."""
+    web_depth: float = 1.20
+    """Clear web height between the flanges (m)."""
+    web_thickness: float = 0.016
+    flange_width: float = 0.40
+    flange_thickness: float = 0.030
+    bottom: float = 0.10
+    """Height of the bottom flange's top face above the robot bases (the rail) (m)."""
+    distance: float = 1.05
+    """Horizontal distance from the robots' axis A1 (the rail) to the web's front face (m)."""
+    rib_outstand: float = 0.18
+    """Width of a stiffener rib, out from the web (m)."""
+    rib_thickness: float = 0.016
+    rib_spacing: float = 1.20
+    """Distance between ribs (m): at every multiple of it from x = 0 that stands at least a
+    quarter of it clear of the span's ends."""
+    deck_thickness: float = 0.22
+    deck_overhang: float = 1.00
+    """Extent of the deck slab beyond the web's front face, towards the rail (m)."""
+    deck_back: float = 1.20
+    """Extent of the deck slab beyond the web's back face, away from the rail (m)."""
+    station_spacing: float = 1.50
+    """Distance between robot stations along the rail (m): ceil(length / spacing) stations
+    centred on the span, each tasked with the girder over its spacing."""
+
+
 # ------------------------------------------------------------------------------ the scene
 
 
@@ -192,6 +233,19 @@ class Scene:
     description: str = ""
     params: object = field(default=None, repr=False)
     """The dimension dataclass the scene was built from."""
+    stations: tuple[np.ndarray, ...] = ()
+    """Robot base poses T_world_base (4, 4) the structure is scanned and maintained from, in
+    turn (a robot moved along a rail). Default: `T_world_base` alone, the single-station scenes."""
+    envelopes: tuple[Envelope, ...] = ()
+    """The work envelope of each station. Default: `envelope` alone."""
+
+    def __post_init__(self) -> None:
+        if not self.stations:
+            object.__setattr__(self, "stations", (self.T_world_base,))
+        if not self.envelopes:
+            object.__setattr__(self, "envelopes", (self.envelope,))
+        if len(self.stations) != len(self.envelopes):
+            raise SceneError(f"{len(self.stations)} stations but {len(self.envelopes)} work envelopes")
 
     @property
     def normals(self) -> np.ndarray:
@@ -325,7 +379,73 @@ def ribbed_girder(p: RibbedGirderParams = RibbedGirderParams()) -> Scene:
                   f"{p.distance:.2f} m in front of the robot", p)
 
 
-_BUILDERS = {"channel": channel, "corrugated": corrugated, "ribbed_girder": ribbed_girder}
+def girder_span(p: GirderSpanParams = GirderSpanParams()) -> Scene:
+    """A plate girder span under a deck slab, ribs on its front every `rib_spacing`, maintained
+    from robot stations every `station_spacing` along a rail in front of it.
+
+    Maintained: the web's front face, the ribs' sides and front edges and the bottom
+    flange's top face in front of the web. `T_world_base` and `envelope` are those of the
+    middle station (`stations[len(stations) // 2]`).
+    """
+    for name in ("length", "web_depth", "web_thickness", "flange_width", "flange_thickness", "bottom",
+                 "distance", "rib_outstand", "rib_thickness", "rib_spacing", "deck_thickness",
+                 "deck_overhang", "deck_back", "station_spacing"):
+        _positive(name, getattr(p, name))
+    tw, tf, bf = p.web_thickness, p.flange_thickness, p.flange_width
+    outstand = (bf - tw) / 2  # of a flange beyond the web's face
+    ribs = girder_span_ribs(p)
+    if (p.rib_outstand > outstand or p.rib_spacing <= 2 * p.rib_thickness or len(ribs) == 0
+            or min(p.deck_overhang, p.deck_back) < outstand or p.distance <= p.rib_outstand):
+        raise SceneError(f"ribs or deck do not fit the girder, or the rail stands in them: {p}")
+    y_front = p.distance
+    yc = y_front + tw / 2  # web centre line
+    z_top = p.bottom + p.web_depth + tf  # the deck's underside
+    x0, x1 = -p.length / 2, p.length / 2
+    prof, lab, _ = _i_profile(ISection(p.web_depth + 2 * tf, bf, tf, tw), yc, z_top)
+    maintain = np.zeros(len(prof), bool)
+    maintain[[9, 10]] = True  # edges of _i_profile: the web's front (-y) face, the bottom flange's top in front
+    parts = [_prism(prof, lab, maintain, _YZ, x0, x1)]
+    y0, y1 = y_front - p.deck_overhang, y_front + tw + p.deck_back
+    deck = np.array([(y0, z_top), (y1, z_top), (y1, z_top + p.deck_thickness), (y0, z_top + p.deck_thickness)])
+    parts.append(_prism(deck, ["roof"] * 4, np.zeros(4, bool), _YZ, x0, x1))
+    for xr in ribs:
+        lo = (xr - p.rib_thickness / 2, y_front - p.rib_outstand, p.bottom)
+        hi = (xr + p.rib_thickness / 2, y_front, p.bottom + p.web_depth)
+        parts.append(_box(lo, hi, "rib", {"-x": True, "+x": True, "-y": True}))
+    xs = girder_span_stations(p)
+    stations = []
+    for x in xs:
+        T = np.eye(4)
+        T[:3, :3] = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]  # yaw 90°: base x = world y
+        T[0, 3] = x
+        zone = ((max(x - p.station_spacing / 2, x0), -np.inf, -np.inf),
+                (min(x + p.station_spacing / 2, x1), np.inf, np.inf))
+        stations.append((T, zone))
+    T, zone = stations[len(stations) // 2]
+    return _scene("girder_span", parts, T, zone, SPAN_VIEWPOINTS_DEG, SPAN_VOXEL,
+                  f"a {p.length:g} m plate girder ({p.web_depth:.2f} m x {tw * 1000:.0f} mm web, "
+                  f"{bf * 1000:.0f} x {tf * 1000:.0f} mm flanges) with {len(ribs)} {p.rib_outstand * 1000:.0f} x "
+                  f"{p.rib_thickness * 1000:.0f} mm stiffener ribs every {p.rib_spacing:.2f} m under a "
+                  f"{p.deck_thickness * 1000:.0f} mm deck slab; {len(xs)} robot stations every "
+                  f"{p.station_spacing:.2f} m along a rail {p.distance:.2f} m in front of the web", p,
+                  stations=stations)
+
+
+def girder_span_ribs(p: GirderSpanParams = GirderSpanParams()) -> np.ndarray:
+    """(r,) x (m) of the span's ribs: the multiples of `rib_spacing` a quarter of it clear of the ends."""
+    k = math.floor((p.length / 2 - p.rib_spacing / 4) / p.rib_spacing + 1e-9)
+    return np.arange(-k, k + 1) * p.rib_spacing if k >= 0 else np.zeros(0)
+
+
+def girder_span_stations(p: GirderSpanParams = GirderSpanParams()) -> np.ndarray:
+    """(k,) x (m) of the robot stations on the rail: ceil(length / spacing) of them, `station_spacing`
+    apart and centred on the span, so their stretches of `station_spacing` cover it."""
+    n = max(1, math.ceil(p.length / p.station_spacing - 1e-9))
+    return (np.arange(n) - (n - 1) / 2) * p.station_spacing
+
+
+_BUILDERS = {"channel": channel, "corrugated": corrugated, "ribbed_girder": ribbed_girder,
+             "girder_span": girder_span}
 #: Names accepted by `make_scene`.
 SCENE_NAMES: tuple[str, ...] = tuple(_BUILDERS)
 
@@ -339,9 +459,17 @@ CHANNEL_VIEWPOINTS_DEG = ((0, -150, 140, 0, -65, 0), (20, -150, 140, 0, -65, 0),
 CORRUGATED_VIEWPOINTS_DEG = tuple((q1, -150, 140, 0, -50, 0) for q1 in (0, 60, 120, 180, -40, -140))
 RIBBED_VIEWPOINTS_DEG = ((0, -150, 120, 0, 50, 0), (0, -130, 130, 0, 30, 0),
                          (70, -100, 90, 0, 30, 0), (-70, -100, 90, 0, 30, 0))
+#: The span's viewpoints, the same at every station: the elbow back behind the deck's edge and
+#: the forearm sloping down, so the nozzle stays under the deck over the whole ±60° sweep (it
+#: clears it by 3 cm from q5 = -65° to 73°); straight at the web and 45° to either side.
+SPAN_VIEWPOINTS_DEG = ((0, -130, 150, 0, 0, 0), (45, -130, 150, 0, 0, 0), (-45, -130, 150, 0, 0, 0))
+#: The span's map voxel (m): about 20 points per SLD, as the paper's channel and corrugated clouds.
+SPAN_VOXEL = 0.0110
 
 
-def _scene(name, parts, T, zone, viewpoints_deg, voxel, description, params) -> Scene:
+def _scene(name, parts, T, zone, viewpoints_deg, voxel, description, params, stations=()) -> Scene:
+    """stations: (T_world_base (4, 4), zone) of every robot station, when there are several;
+    T and zone are then one of them."""
     verts, tris, labels, maintain = [], [], [], []
     offset = 0
     for v, t, lab, m in parts:
@@ -358,7 +486,20 @@ def _scene(name, parts, T, zone, viewpoints_deg, voxel, description, params) -> 
     for a in arrays:
         a.setflags(write=False)
     envelope = Envelope(centre, REACH, lo, hi)
-    return Scene(name, *arrays[:5], envelope, arrays[5], voxel, description, params)
+    poses, envelopes = [], []
+    for Ts, zs in stations:
+        if Ts is T:
+            poses.append(arrays[4])
+            envelopes.append(envelope)
+            continue
+        c = Ts[:3, :3] @ np.array([0.0, 0.0, SHOULDER_HEIGHT]) + Ts[:3, 3]
+        a = [Ts.copy(), c, *(np.array(z, dtype=np.float64) for z in zs)]
+        for x in a:
+            x.setflags(write=False)
+        poses.append(a[0])
+        envelopes.append(Envelope(a[1], REACH, a[2], a[3]))
+    return Scene(name, *arrays[:5], envelope, arrays[5], voxel, description, params,
+                 stations=tuple(poses), envelopes=tuple(envelopes))
 
 
 # ------------------------------------------------------------------------------ geometry
