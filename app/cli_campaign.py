@@ -35,6 +35,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="candidate bases along the rail at most this far apart (default 0.5 m)")
     p.add_argument("--yaw", type=float, default=None, metavar="DEG",
                    help="base yaw about z (default: square to the rail, facing the SLDs)")
+    p.add_argument("--coverage", type=float, default=1.0, metavar="SHARE",
+                   help="share of the SLDs some candidate can pose that the stations must pose (default 1: all; "
+                        "0.99 often needs far fewer stations)")
     p.add_argument("--cluster", default=None, metavar="ADDRESS",
                    help="try the candidate bases on the Dask scheduler at ADDRESS (e.g. tcp://10.0.0.5:8786) "
                         "instead of local processes; start its workers with --nthreads 1")
@@ -56,7 +59,6 @@ def run(args: argparse.Namespace) -> int:
     from sldseg.core.clouds.sld import generate_slds
     from sldseg.core.pipeline import facing_base
     from sldseg.core.plans.export import PlanContext
-    from sldseg.core.robot.poses import STATUS_NAMES
 
     params = params_from_args(args)
     task = task_from_args(args)
@@ -71,7 +73,8 @@ def run(args: argparse.Namespace) -> int:
                               None if args.yaw is None else math.radians(args.yaw))
     t1 = time.perf_counter()
     campaign = plan_campaign(cloud, slds, robot, bases, along, params, task,
-                             campaign=CampaignParams(spacing=args.spacing, optimise=args.optimise),
+                             campaign=CampaignParams(spacing=args.spacing, coverage=args.coverage,
+                                                     optimise=args.optimise),
                              workers=args.workers, cluster=args.cluster, progress=_progress)
     t2 = time.perf_counter()
     path = write_campaign(campaign, robot, (start, end), args.out, len(cloud.points), params, task,
@@ -89,11 +92,9 @@ def run(args: argparse.Namespace) -> int:
     share = campaign.n_covered / campaign.n_coverable if campaign.n_coverable else 1.0
     print(f"coverage          {campaign.n_covered} of the {campaign.n_coverable} SLDs some candidate poses "
           f"({100 * share:.1f} %); cycle time {campaign.cycle_time_s:.1f} s over the stations")
-    unposed = campaign.station_of < 0
-    if unposed.any():
-        reasons = campaign.reach.reason[unposed]
-        print("no station        " + ", ".join(f"{STATUS_NAMES[c]} {int((reasons == c).sum())}"
-                                              for c in np.unique(reasons)))
+    reasons = campaign.reasons()
+    if reasons:
+        print("no station        " + ", ".join(f"{r} {reasons.count(r)}" for r in sorted(set(reasons))))
     print(f"wrote             {path} and {len(campaign.stations)} plan folders")
     where = f"on {args.cluster}" if args.cluster else f"{args.workers} workers"
     print(f"time              SLDs {t1 - t0:.1f} s, campaign {t2 - t1:.1f} s ({where})")

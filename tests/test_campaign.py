@@ -187,3 +187,34 @@ def test_no_scheduler_is_a_clear_error(span):
     cloud, slds, robot, env, bases, along, campaign = span
     with pytest.raises(ValueError, match="no Dask scheduler answers at tcp://127.0.0.1:9"):
         select_on_cluster("tcp://127.0.0.1:9", robot, env, [], TaskParams(), None, timeout=1.0)
+
+
+def test_a_partial_cover_is_the_fewest_rows_reaching_the_share():
+    rng = np.random.default_rng(1)
+    for _ in range(40):
+        k, m = int(rng.integers(2, 8)), int(rng.integers(5, 30))
+        posable = rng.uniform(size=(k, m)) < rng.uniform(0.1, 0.5)
+        coverable = posable.any(axis=0).sum()
+        if coverable == 0:
+            continue
+        share = float(rng.choice([0.5, 0.8, 0.9]))
+        need = math.ceil(share * coverable - 1e-9)
+        chosen = minimum_cover(posable, share)
+        assert posable[chosen].any(axis=0).sum() >= need
+        best = min(size for size in range(k + 1) for rows in itertools.combinations(range(k), size)
+                   if posable[list(rows)].any(axis=0).sum() >= need)
+        assert len(chosen) == best
+
+
+def test_a_campaign_at_a_lower_coverage_leaves_out_and_names_what_it_leaves(span):
+    from sldseg.core.campaign.stations import CampaignParams
+
+    cloud, slds, robot, env, bases, along, full = span
+    part = plan_campaign(cloud, slds, robot, bases, along, PARAMS, campaign=CampaignParams(coverage=0.8),
+                         environment=env)
+    assert part.n_covered >= 0.8 * part.n_coverable and len(part.stations) <= len(full.stations)
+    reasons = part.reasons()
+    assert len(reasons) == int((part.station_of < 0).sum())
+    assert reasons.count("not_chosen") == part.n_coverable - part.n_covered
+    with pytest.raises(ValueError, match="coverage"):
+        CampaignParams(coverage=0.0)

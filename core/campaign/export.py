@@ -64,7 +64,7 @@ def write_campaign(campaign: Campaign, robot: Robot, rail: tuple[np.ndarray, np.
                      "share": campaign.n_covered / campaign.n_coverable if campaign.n_coverable else 1.0},
         "totals": {"stations": len(stations), "cycle_time_s": campaign.cycle_time_s,
                    "abrasive_kg": float(sum(s["abrasive_kg"] for s in stations))},
-        "unposed": {"sld_ids": unposed.tolist(), "reasons": [STATUS_NAMES[c] for c in reach.reason[unposed]]},
+        "unposed": {"sld_ids": unposed.tolist(), "reasons": campaign.reasons()},
     }
     path = out / CAMPAIGN_FILE
     with atomic_path(path) as tmp:

@@ -27,7 +27,7 @@ from sldseg.core.plans.plan import PlanParams
 from sldseg.core.robot.environment import Environment
 from sldseg.core.robot.model import Robot
 from sldseg.core.robot.pose_pool import PosePool
-from sldseg.core.robot.poses import _DEPTH, Poses, SolverParams, Status, select_poses, within_reach
+from sldseg.core.robot.poses import _DEPTH, STATUS_NAMES, Poses, SolverParams, Status, select_poses, within_reach
 from sldseg.core.robot.task import TaskParams
 
 
@@ -37,12 +37,21 @@ class CampaignParams:
 
     spacing: float = 0.5
     """Candidate bases along the rail at most this far apart (m)."""
+    coverage: float = 1.0
+    """Share of the SLDs some candidate poses that the stations must pose (0.99: the fewest stations
+    for 99 % of them; on girder_span 22 stations instead of 37 for all)."""
     neighbour_radius: float = 0.12
     """An SLD goes to the station that poses most of its neighbours closer than this (m)."""
     cover_time_limit: float = 60.0
     """Seconds the set-cover solver may take."""
     optimise: bool = False
     """Also run the routing solver (and the blast coverage) for each station's plan."""
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.coverage <= 1.0:
+            raise ValueError(f"coverage must be a share in (0, 1], got {self.coverage!r}")
+        if not self.spacing > 0 or not self.neighbour_radius > 0:
+            raise ValueError("spacing and neighbour_radius must be positive")
 
 
 @dataclass(frozen=True)
@@ -82,7 +91,7 @@ class Campaign:
     stations: tuple[Station, ...]
     reach: Reachability
     station_of: np.ndarray
-    """(m,) index into `stations` of each SLD, -1 where no candidate poses it."""
+    """(m,) index into `stations` of each SLD, -1 where no chosen station poses it."""
 
     @property
     def n_coverable(self) -> int:
@@ -93,6 +102,13 @@ class Campaign:
     def n_covered(self) -> int:
         """SLDs posed by the station they belong to, in its plan."""
         return int(sum(s.result.poses.ok.sum() for s in self.stations))
+
+    def reasons(self) -> list[str]:
+        """Why each SLD without a station has none, in the order of np.flatnonzero(station_of < 0): the
+        deepest pose failure over the candidates that tried it, or "not_chosen" where only a
+        candidate left out by a coverage below 1 poses it."""
+        ids = np.flatnonzero(self.station_of < 0)
+        return ["not_chosen" if self.reach.reason[i] == Status.OK else STATUS_NAMES[self.reach.reason[i]] for i in ids]
 
     @property
     def cycle_time_s(self) -> float:
@@ -188,7 +204,7 @@ def plan_campaign(cloud: Cloud, slds: SLDs, robot: Robot, bases: np.ndarray, alo
     env = environment or Environment(cloud.points, solver.octree_resolution)
     reach = reachability(slds.centres, slds.normals, robot, env, bases, task, solver, workers,
                          progress=lambda f: report("reach", f), cluster=cluster)
-    chosen = minimum_cover(reach.posable, campaign.cover_time_limit)
+    chosen = minimum_cover(reach.posable, campaign.coverage, campaign.cover_time_limit)
     chosen = chosen[np.argsort(along[chosen], kind="stable")]
     station = assign(reach.posable[chosen], slds.centres, bases[chosen], campaign.neighbour_radius)
     original = robot.T_world_base.copy()

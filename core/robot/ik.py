@@ -130,7 +130,41 @@ def _dls_update(q, J, p, R, p_target, d_target, w, lam2, tol_p2, tol_d2, max_ste
         A[3, k] = -w * (-zz * wy + zy * wz)
         A[4, k] = -w * (zz * wx - zx * wz)
         A[5, k] = -w * (-zy * wx + zx * wy)
-    dq = -(A.T @ np.linalg.solve(A @ A.T + lam2 * np.eye(6), r))
+    # dq = -A^T (A A^T + lam2 I)^-1 r, by loops and a Cholesky solve of the 6 x 6 SPD system:
+    # numpy's matmuls and LAPACK's solve on arrays this small cost 10 us a step, the loops 2.
+    G = np.empty((6, 6))
+    for i in range(6):
+        for j in range(i + 1):
+            s = 0.0
+            for k in range(6):
+                s += A[i, k] * A[j, k]
+            G[i, j] = s
+    for i in range(6):
+        G[i, i] += lam2
+    L = np.zeros((6, 6))
+    for i in range(6):
+        for j in range(i + 1):
+            s = G[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = math.sqrt(s) if i == j else s / L[j, j]
+    y = np.empty(6)
+    for i in range(6):
+        s = r[i]
+        for k in range(i):
+            s -= L[i, k] * y[k]
+        y[i] = s / L[i, i]
+    for i in range(5, -1, -1):
+        s = y[i]
+        for k in range(i + 1, 6):
+            s -= L[k, i] * y[k]
+        y[i] = s / L[i, i]
+    dq = np.empty(6)
+    for k in range(6):
+        s = 0.0
+        for i in range(6):
+            s += A[i, k] * y[i]
+        dq[k] = -s
     biggest = np.abs(dq).max()
     scale = max_step / biggest if biggest > max_step else 1.0
     for k in range(6):
