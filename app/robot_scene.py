@@ -25,6 +25,8 @@ class RobotScene:
         self.urdf.update_cfg(robot.home)
         self._lock = threading.Lock()  # the play thread and disc clicks both pose the robot
         self.base_control: viser.TransformControlsHandle | None = None
+        self.origin = np.zeros(3)
+        """(3,) m the scene is drawn about (`visuals.view_origin`): subtracted from the base's position."""
 
     def pose(self, q: np.ndarray) -> None:
         """Show the arm in joint configuration q (6,) rad."""
@@ -33,24 +35,25 @@ class RobotScene:
 
     def place(self, T_world_base: np.ndarray, visible: bool) -> None:
         """Move the base to T_world_base (4, 4); the gizmo, when shown, follows."""
-        self.frame.position = T_world_base[:3, 3]
+        self.frame.position = T_world_base[:3, 3] - self.origin
         self.frame.wxyz = wxyz(T_world_base)
         self.frame.visible = visible
         if self.base_control is not None:
-            self.base_control.position, self.base_control.wxyz = T_world_base[:3, 3], wxyz(T_world_base)
+            self.base_control.position = T_world_base[:3, 3] - self.origin
+            self.base_control.wxyz = wxyz(T_world_base)
 
     def show_base_control(self, T_world_base: np.ndarray, on_release: Callable[[np.ndarray], None]) -> None:
         """A gizmo on the base; on release, ``on_release`` gets the new upright T_world_base (4, 4)."""
         self.hide_base_control()
         control = self.server.scene.add_transform_controls(
-            "/base_control", scale=0.6, position=T_world_base[:3, 3], wxyz=wxyz(T_world_base),
+            "/base_control", scale=0.6, position=T_world_base[:3, 3] - self.origin, wxyz=wxyz(T_world_base),
             disable_rotations=False, active_axes=(True, True, True))
         self.base_control = control
 
         def released(_) -> None:
             w, x, y, z = control.wxyz
             yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))  # keep the base upright
-            on_release(base_pose(*control.position, yaw))
+            on_release(base_pose(*(np.asarray(control.position) + self.origin), yaw))
 
         control.on_drag_end(released)
 

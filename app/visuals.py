@@ -115,17 +115,41 @@ def unit_disc(segments: int = 20) -> tuple[np.ndarray, np.ndarray]:
     return vertices.astype(np.float32), faces.astype(np.uint32)
 
 
-def edge_segments(centres: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
-    """(k, 2, 3) float32 line segments between SLD centres."""
-    return np.stack([centres[i], centres[j]], axis=1).astype(np.float32)
+#: Clouds within this distance (m) of their frame's origin are drawn as they are: float32 keeps
+#: 0.06 mm there. Farther ones (survey frames: UTM eastings of 10^5 m and more, where float32's
+#: step is 8 mm to 6 cm) are drawn about a local origin.
+LOCAL_ORIGIN_BEYOND = 1000.0
+#: The view origin of clouds near their frame's origin (read-only).
+NO_ORIGIN = np.zeros(3)
+NO_ORIGIN.flags.writeable = False
 
 
-def path_segments(w: Waypoints) -> tuple[np.ndarray, np.ndarray]:
-    """(a, 2, 3) stream-on moves and (b, 2, 3) halted moves of a plan's waypoints, float32."""
+def view_origin(points: np.ndarray) -> np.ndarray:
+    """(3,) m subtracted from everything drawn, in float64, before it becomes float32: zeros for
+    points (n, 3) within LOCAL_ORIGIN_BEYOND of the origin, else their bounding box centre rounded
+    to whole metres."""
+    if len(points) == 0 or np.abs(points).max() <= LOCAL_ORIGIN_BEYOND:
+        return np.zeros(3)
+    return np.round((points.min(axis=0) + points.max(axis=0)) / 2.0)
+
+
+def local(points: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    """points (..., 3) m less the view origin (3,), as float32 for the scene."""
+    return (np.asarray(points, dtype=np.float64) - origin).astype(np.float32)
+
+
+def edge_segments(centres: np.ndarray, i: np.ndarray, j: np.ndarray, origin: np.ndarray = NO_ORIGIN) -> np.ndarray:
+    """(k, 2, 3) float32 line segments between SLD centres, about the view origin (3,)."""
+    return local(np.stack([centres[i], centres[j]], axis=1), origin)
+
+
+def path_segments(w: Waypoints, origin: np.ndarray = NO_ORIGIN) -> tuple[np.ndarray, np.ndarray]:
+    """(a, 2, 3) stream-on moves and (b, 2, 3) halted moves of a plan's waypoints, float32, about the
+    view origin (3,)."""
     if len(w.centres) < 2:
         empty = np.zeros((0, 2, 3), dtype=np.float32)
         return empty, empty.copy()
-    steps = np.stack([w.centres[:-1], w.centres[1:]], axis=1).astype(np.float32)
+    steps = local(np.stack([w.centres[:-1], w.centres[1:]], axis=1), origin)
     on = w.stream_on[1:]
     return steps[on], steps[~on]
 

@@ -193,3 +193,34 @@ def test_the_units_choice_opens_the_shown_cloud_again_at_that_scale(app):
     app.clouds.units.value = "m"
     assert app.session.wait_idle(120)
     assert app.session.scale == 1.0 and len(app.shown.result.slds) == len(metres.result.slds)
+
+
+def test_a_cloud_in_survey_coordinates_is_drawn_about_a_local_origin(app, tmp_path):
+    """Eastings and northings of 10^6 m keep float64 in core; the scene gets coordinates about a
+    local origin, so float32 keeps them to 0.1 mm (the raw float32 coordinates would be off by up to 25 cm)."""
+    from sldseg.core.clouds.cloud import load_cloud, thinned
+    from sldseg.core.pipeline import COVERAGE_POINTS
+
+    panel = load_cloud(SCANS / "scanned_panel_with_hole.ply")
+    offset = np.array([512_345.678, 6_123_456.789, 42.0])
+    path = tmp_path / "survey.xyzn"
+    np.savetxt(path, np.c_[panel.points + offset, panel.normals], fmt="%.7f")
+    try:
+        app.open(path)
+        assert app.session.wait_idle(180)
+        shown = app.shown
+        assert shown.cloud_path == path
+        origin = app.layers.origin
+        assert np.all(origin == np.round(origin)) and np.abs(origin - offset).max() < 2.0
+        drawn = np.asarray(app.layers._handles["cloud"].points)
+        assert drawn.dtype == np.float32 and np.abs(drawn).max() < 10.0
+        truth = shown.cloud.points[thinned(len(shown.cloud.points), COVERAGE_POINTS)]
+        assert np.abs(drawn.astype(np.float64) + origin - truth).max() < 1e-4
+        assert np.abs(truth.astype(np.float32).astype(np.float64) - truth).max() > 0.01  # what it saves
+        np.testing.assert_allclose(np.asarray(app.robot.frame.position), shown.T_world_base[:3, 3] - origin,
+                                   atol=1e-4)
+        assert shown.result.poses.ok.sum() > 0.8 * len(shown.result.slds)  # the method runs as near the origin
+    finally:
+        app.open(SCANS / "scanned_panel_with_hole.ply")
+        assert app.session.wait_idle(180)
+    assert np.all(app.layers.origin == 0.0)

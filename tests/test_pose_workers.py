@@ -176,3 +176,38 @@ def test_pipeline_with_two_workers_matches_one(scene):
     ok = a.poses.ok
     assert np.abs(a.poses.q[ok] - b.poses.q[ok]).max() <= 1e-9
     np.testing.assert_array_equal(a.labels, b.labels)
+
+
+def test_workers_end_when_their_parent_is_killed(tmp_path):
+    """A server killed with SIGKILL cannot stop its pose workers; they notice and exit."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "killed.py"
+    script.write_text(
+        "import os, signal, numpy as np\n"
+        "from sldseg.core.robot.environment import Environment\n"
+        "from sldseg.core.robot.model import Robot\n"
+        "from sldseg.core.robot.pose_pool import PosePool\n"
+        "if __name__ == '__main__':\n"
+        "    pool = PosePool(Robot.default(), Environment(np.random.rand(100, 3)), 2)\n"
+        "    pool.warm()\n"
+        "    print(' '.join(str(p.pid) for p in pool._executor._processes.values()), flush=True)\n"
+        "    os.kill(os.getpid(), signal.SIGKILL)\n")
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120)
+    pids = [int(p) for p in out.stdout.split()]
+    assert len(pids) == 2
+
+    def alive(pid: int) -> bool:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        return True
+
+    deadline = time.monotonic() + 10.0
+    while any(alive(p) for p in pids) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not any(alive(p) for p in pids)

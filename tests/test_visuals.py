@@ -119,3 +119,16 @@ def test_dose_colours_follow_the_classes_and_the_legend_gives_their_shares():
                "dose_median": 1.2, "overspray": 0.1}
     legend = visuals.dose_legend(summary)
     assert "on target 50 %" in legend and "under target 25 %" in legend and "overspray 10 %" in legend
+
+
+def test_view_origin_is_zero_near_the_frame_origin_and_a_whole_metre_centre_far_from_it():
+    from sldseg.app.visuals import LOCAL_ORIGIN_BEYOND, local, view_origin
+
+    near = np.array([[-LOCAL_ORIGIN_BEYOND, 0.0, 3.0], [5.0, LOCAL_ORIGIN_BEYOND, -2.0]])
+    assert np.all(view_origin(near) == 0.0) and np.all(view_origin(np.zeros((0, 3))) == 0.0)
+    far = np.array([[700_000.25, 5_000_000.5, 10.0], [700_010.75, 5_000_004.5, 12.0]])
+    origin = view_origin(far)
+    np.testing.assert_array_equal(origin, [700_006.0, 5_000_002.0, 11.0])
+    drawn = local(far, origin)
+    assert drawn.dtype == np.float32
+    np.testing.assert_allclose(drawn.astype(np.float64) + origin, far, atol=1e-6)

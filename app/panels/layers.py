@@ -30,6 +30,7 @@ class LayersPanel:
         self.app = app
         self._handles: dict[str, object] = {}  # layer name -> scene handle
         self._cloud_id: int | None = None  # the cloud object whose points were last sent
+        self.origin = np.zeros(3)  # what the scene is drawn about (visuals.view_origin)
         gui = app.server.gui
         with gui.add_folder("Layers"):
             self.show_cloud = gui.add_checkbox("Cloud", True)
@@ -88,14 +89,16 @@ class LayersPanel:
         cloud = published.cloud
         layers = self._handles
         if force_cloud or self._cloud_id != id(cloud) or self.color_by.value != "height":
+            if self._cloud_id != id(cloud):
+                self.set_origin(visuals.view_origin(cloud.points))
             keep = thinned(len(cloud.points), MAX_DISPLAY_POINTS)
             colors = self._cloud_colors(published, keep)
-            layers["cloud"] = scene.add_point_cloud("/cloud", cloud.points[keep].astype(np.float32), colors,
+            layers["cloud"] = scene.add_point_cloud("/cloud", visuals.local(cloud.points[keep], self.origin), colors,
                                                     point_size=0.003, precision="float32",
                                                     visible=self.show_cloud.value)
             if self._cloud_id != id(cloud):
                 for client in app.server.get_clients().values():
-                    frame_camera(client, cloud.points, published.T_world_base)
+                    frame_camera(client, cloud.points, published.T_world_base, self.origin)
             self._cloud_id = id(cloud)
         if layers.get("discs") is not None:
             layers.pop("discs").remove()  # an empty SLD set must not leave the old discs shown
@@ -104,12 +107,12 @@ class LayersPanel:
             layers["discs"] = scene.add_batched_meshes_simple(
                 "/slds", vertices, faces, batched_wxyzs=visuals.disc_rotations(r.slds.normals),
                 # Lifted 3 mm along the normal, so the discs are not buried in their own points.
-                batched_positions=(r.slds.centres + 0.003 * r.slds.normals).astype(np.float32),
+                batched_positions=visuals.local(r.slds.centres + 0.003 * r.slds.normals, self.origin),
                 batched_scales=np.full(len(r.slds), r.slds.radius, dtype=np.float32),
                 batched_colors=visuals.label_colors(r.labels), side="double", visible=self.show_discs.value)
             layers["discs"].on_click(app.inspect.on_disc_click)
         i, j = r.edges
-        layers["graph"] = scene.add_line_segments("/graph", visuals.edge_segments(r.slds.centres, i, j),
+        layers["graph"] = scene.add_line_segments("/graph", visuals.edge_segments(r.slds.centres, i, j, self.origin),
                                                   visuals.EDGE_RGB, thickness=0.002, visible=self.show_edges.value)
         self._draw_paths(app.view)
         app.robot.place(published.T_world_base, self.show_robot.value)
@@ -123,16 +126,18 @@ class LayersPanel:
             if layers.get(name) is not None:
                 layers.pop(name).remove()
         self._cloud_id = None
+        self.set_origin(visuals.view_origin(cloud.points if cloud is not None else view.centres))
         if cloud is not None:
             points = cloud.points[thinned(len(cloud.points), MAX_DISPLAY_POINTS)]
-            layers["cloud"] = scene.add_point_cloud("/cloud", points.astype(np.float32), visuals.height_colors(points),
+            layers["cloud"] = scene.add_point_cloud("/cloud", visuals.local(points, self.origin),
+                                                    visuals.height_colors(points),
                                                     point_size=0.003, precision="float32",
                                                     visible=self.show_cloud.value)
         if len(view.centres):
             vertices, faces = visuals.unit_disc()
             layers["discs"] = scene.add_batched_meshes_simple(
                 "/slds", vertices, faces, batched_wxyzs=visuals.disc_rotations(view.normals),
-                batched_positions=(view.centres + 0.003 * view.normals).astype(np.float32),
+                batched_positions=visuals.local(view.centres + 0.003 * view.normals, self.origin),
                 batched_scales=np.full(len(view.centres), radius, dtype=np.float32),
                 batched_colors=visuals.label_colors(view.segment), side="double", visible=self.show_discs.value)
             layers["discs"].on_click(app.inspect.on_disc_click)
@@ -141,10 +146,10 @@ class LayersPanel:
         points = cloud.points if cloud is not None else view.centres
         if len(points):
             for client in app.server.get_clients().values():
-                frame_camera(client, points, T_world_base)
+                frame_camera(client, points, T_world_base, self.origin)
 
     def _draw_paths(self, view: Waypoints) -> None:
-        blast, link = visuals.path_segments(view)
+        blast, link = visuals.path_segments(view, self.origin)
         scene, layers = self.app.server.scene, self._handles
         layers["blast"] = scene.add_line_segments("/paths/blast", blast, visuals.BLAST_RGB, thickness=0.004,
                                                   visible=self.show_paths.value)
@@ -154,12 +159,21 @@ class LayersPanel:
     def on_connect(self, client: viser.ClientHandle) -> None:
         shown = self.app.shown
         if shown is not None:
-            frame_camera(client, shown.cloud.points, shown.T_world_base)
+            frame_camera(client, shown.cloud.points, shown.T_world_base, self.origin)
+
+    def set_origin(self, origin: np.ndarray) -> None:
+        """Draw everything about `origin` (3,) m from now on (`visuals.view_origin`), the robot too."""
+        self.origin = np.asarray(origin, dtype=np.float64)
+        self.app.robot.origin = self.origin
 
 
-def frame_camera(client: viser.ClientHandle, points: np.ndarray, T_world_base: np.ndarray) -> None:
-    """Look at the cloud (n, 3) from the robot's side of it, from off to one side, so both show."""
-    centre = points.mean(axis=0)
+def frame_camera(client: viser.ClientHandle, points: np.ndarray, T_world_base: np.ndarray,
+                 origin: np.ndarray = visuals.NO_ORIGIN) -> None:
+    """Look at the cloud (n, 3) from the robot's side of it, from off to one side, so both show; the
+    scene is drawn about `origin` (3,)."""
+    centre = points.mean(axis=0) - origin
+    T_world_base = T_world_base.copy()
+    T_world_base[:3, 3] -= origin
     extent = max(float(np.linalg.norm(np.ptp(points, axis=0))), 0.5)
     towards_robot = T_world_base[:3, 3] - centre
     towards_robot /= max(np.linalg.norm(towards_robot), 1e-9)

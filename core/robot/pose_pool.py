@@ -8,6 +8,9 @@ Processes are spawned, not forked: the app calls this from a threaded server.
 from __future__ import annotations
 
 import multiprocessing
+import os
+import threading
+import time
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
@@ -25,12 +28,21 @@ def _start(robot: Robot, env: Environment) -> None:
     from sldseg.core.robot.task import TaskParams
 
     _worker["robot"], _worker["env"] = robot, env
+    threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True, name="sldseg-orphan").start()
     # One disc straight ahead of the tool at home loads the compiled kernels from numba's cache now,
     # not during the first real part (0.2 s).
     T = robot.fk(robot.home)
     task = TaskParams()
     _solve_region((T[:3, 3] + task.standoff_nominal * T[:3, 2])[None], -T[:3, 2][None], None, robot,
                   Environment(np.zeros((0, 3))), task, SolverParams())
+
+
+def _exit_with_parent(parent: int) -> None:
+    """End this worker once the process that started it is gone: a killed server (SIGKILL, SIGTERM)
+    never tells its workers, and they would wait on their task pipe, which they hold open themselves."""
+    while os.getppid() == parent:
+        time.sleep(1.0)
+    os._exit(0)
 
 
 def _solve(T_world_base: np.ndarray, centres: np.ndarray, normals: np.ndarray, preferred: np.ndarray | None,
