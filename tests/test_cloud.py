@@ -327,6 +327,21 @@ def test_las_laz(tmp_path, cloud, ext):
     assert c.normals is None
 
 
+@pytest.mark.parametrize("ext", ["las", "laz"])
+def test_las_laz_read_in_chunks_equal_the_whole_file(tmp_path, cloud, ext, monkeypatch):
+    import laspy
+
+    from sldseg.core.clouds import cloud as cloud_mod
+
+    pts, nrm = cloud
+    path = write_las(tmp_path / f"a.{ext}", pts, nrm)
+    monkeypatch.setattr(cloud_mod, "_LAS_CHUNK", 7)  # 40 points: six chunks, the last one short
+    c = load_cloud(path)
+    whole = laspy.read(path)
+    np.testing.assert_array_equal(c.points, np.column_stack([whole.x, whole.y, whole.z]))
+    assert_normals(c, nrm)
+
+
 # ------------------------------------------------------------------------------- normals policy
 
 

@@ -70,6 +70,7 @@ _SAMPLE_DENSITY = 4  # sampled points per n_min in a disc of radius μ
 _MAX_SAMPLES = 5_000_000  # most points sampled on a mesh
 _SAMPLE_SEED = 0
 _E57_CHUNK = 1 << 16  # points read from an E57 scan at a time (1.5 MB of buffers)
+_LAS_CHUNK = 1 << 20  # points read from a LAS/LAZ file at a time
 #: Leading bytes of formats a mis-named file often is, for the error message.
 _MAGIC = {
     b"\x89PNG": "a PNG image", b"\xff\xd8\xff": "a JPEG image", b"GIF8": "a GIF image", b"%PDF": "a PDF document",
@@ -660,16 +661,27 @@ def _read_las(path: Path, fmt: str):
                              f"but the file has {size}")
         if fmt == "laz":
             _check_unpacked(path, "LAZ point data", n * record, size - offset)
-        las = reader.read()
-    if len(las.points) != n:
-        raise CloudError(f"{path}: truncated LAS file: header declares {n} points, read {len(las.points)}")
-    points = np.column_stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)]).astype(np.float64)
-    extra = {name.lower(): name for name in las.point_format.extra_dimension_names}
-    for names in (("normal_x", "normal_y", "normal_z"), ("nx", "ny", "nz"), ("normalx", "normaly", "normalz")):
-        if all(name in extra for name in names):
-            normals = np.column_stack([np.asarray(las[extra[name]], dtype=np.float64) for name in names])
-            return points, normals, None
-    return points, None, None
+        extra = {name.lower(): name for name in reader.header.point_format.extra_dimension_names}
+        normal_names = next((names for names in (("normal_x", "normal_y", "normal_z"), ("nx", "ny", "nz"),
+                                                 ("normalx", "normaly", "normalz"))
+                             if all(name in extra for name in names)), None)
+        # In chunks: only the coordinates (and normals) of the whole cloud are ever held, never every
+        # record's full set of fields (34 bytes a point and more in format 6).
+        points = np.empty((n, 3))
+        normals = np.empty((n, 3)) if normal_names is not None else None
+        done = 0
+        for chunk in reader.chunk_iterator(_LAS_CHUNK):
+            k = len(chunk)
+            if done + k > n:
+                raise CloudError(f"{path}: LAS file holds more points than its header declares ({n})")
+            points[done:done + k] = np.column_stack([np.asarray(chunk.x), np.asarray(chunk.y), np.asarray(chunk.z)])
+            if normals is not None:
+                normals[done:done + k] = np.column_stack([np.asarray(chunk[extra[name]], dtype=np.float64)
+                                                          for name in normal_names])
+            done += k
+    if done != n:
+        raise CloudError(f"{path}: truncated LAS file: header declares {n} points, read {done}")
+    return points, normals, None
 
 
 # ------------------------------------------------------------------------------------------- e57
