@@ -17,19 +17,16 @@ import numpy as np
 
 from sldseg.core.robot.environment import Environment
 from sldseg.core.robot.model import Robot
-from sldseg.core.robot.poses import Poses
+from sldseg.core.robot.poses import Discs, Poses, select_poses
 
 _LOCK = threading.Lock()  # in a worker process: one job at a time moves its robot
 
 
 def _select_on_worker(robot: Robot, env: Environment, T_world_base: np.ndarray, centres: np.ndarray,
                       normals: np.ndarray, task, solver) -> Poses:
-    from sldseg.core.robot.pose_pool import _Discs
-    from sldseg.core.robot.poses import select_poses
-
     with _LOCK:
         robot.T_world_base = T_world_base
-        return select_poses(_Discs(centres, normals), robot, env, task, solver)
+        return select_poses(Discs(centres, normals), robot, env, task, solver)
 
 
 def select_on_cluster(address: str, robot: Robot, env: Environment, jobs: list[tuple[np.ndarray, ...]], task, solver,

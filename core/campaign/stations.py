@@ -27,7 +27,16 @@ from sldseg.core.plans.plan import PlanParams
 from sldseg.core.robot.environment import Environment
 from sldseg.core.robot.model import Robot
 from sldseg.core.robot.pose_pool import PosePool
-from sldseg.core.robot.poses import _DEPTH, STATUS_NAMES, Poses, SolverParams, Status, select_poses, within_reach
+from sldseg.core.robot.poses import (
+    _DEPTH,
+    STATUS_NAMES,
+    Discs,
+    Poses,
+    SolverParams,
+    Status,
+    select_poses,
+    within_reach,
+)
 from sldseg.core.robot.task import TaskParams
 
 
@@ -151,7 +160,7 @@ def reachability(centres: np.ndarray, normals: np.ndarray, robot: Robot, env: En
             try:
                 for k, (T, c, n) in enumerate(jobs):
                     robot.T_world_base = T
-                    poses.append(select_poses(_Discs(c, n), robot, env, task, solver))
+                    poses.append(select_poses(Discs(c, n), robot, env, task, solver))
                     if progress is not None:
                         progress((k + 1) / len(jobs))
             finally:
@@ -224,9 +233,3 @@ def plan_campaign(cloud: Cloud, slds: SLDs, robot: Robot, bases: np.ndarray, alo
         robot.T_world_base = original
     report("stations", 1.0)
     return Campaign(tuple(stations), reach, station)
-
-
-@dataclass(frozen=True)
-class _Discs:
-    centres: np.ndarray
-    normals: np.ndarray

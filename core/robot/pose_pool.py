@@ -13,7 +13,6 @@ import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -55,17 +54,11 @@ def _solve(T_world_base: np.ndarray, centres: np.ndarray, normals: np.ndarray, p
 
 
 def _select_at(T_world_base: np.ndarray, centres: np.ndarray, normals: np.ndarray, task, solver):
-    from sldseg.core.robot.poses import select_poses  # here: poses imports this module
+    from sldseg.core.robot.poses import Discs, select_poses  # here: poses imports this module
 
     robot = _worker["robot"]
     robot.T_world_base = T_world_base
-    return select_poses(_Discs(centres, normals), robot, _worker["env"], task, solver)
-
-
-@dataclass(frozen=True)
-class _Discs:
-    centres: np.ndarray
-    normals: np.ndarray
+    return select_poses(Discs(centres, normals), robot, _worker["env"], task, solver)
 
 
 def _ready() -> bool:

@@ -175,6 +175,14 @@ class Poses:
         return {name: int(np.sum(self.status == code)) for code, name in enumerate(STATUS_NAMES)}
 
 
+@dataclass(frozen=True)
+class Discs:
+    """The least `select_poses` takes: centres (m, 3) m and unit normals (m, 3) of SLDs."""
+
+    centres: np.ndarray
+    normals: np.ndarray
+
+
 def select_poses(slds: object, robot: Robot, environment_points: np.ndarray | Environment,
                  task: TaskParams = TaskParams(), solver: SolverParams = SolverParams(),
                  progress: Callable[[float], None] | None = None, workers: int | PosePool = 1) -> Poses:
