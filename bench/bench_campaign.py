@@ -32,6 +32,7 @@ def span_cloud(n: int, path: Path) -> None:
 
     from sldseg.core.simulation.scenes import make_scene
 
+    o3d.utility.random.seed(0)  # the same cloud every run
     mesh = make_scene("girder_span").to_open3d()
     mesh.compute_triangle_normals()
     pcd = mesh.sample_points_uniformly(number_of_points=n, use_triangle_normal=True)
