@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import viser
 
+from sldseg.app.panels.campaign import CampaignPanel
 from sldseg.app.panels.cloud import CloudPanel
 from sldseg.app.panels.inspect import InspectPanel
 from sldseg.app.panels.layers import LayersPanel
@@ -77,6 +78,7 @@ class App:
         self.settings = SettingsPanel(self)
         self.inspect = InspectPanel(self)
         self.results = ResultsPanel(self)
+        self.campaign = CampaignPanel(self)
         self.review = ReviewPanel(self)
         # Pairs are cached up to τd itself: lowering τd reuses them, raising it re-queries the
         # KD-tree (milliseconds), and memory stays that of the current graph.

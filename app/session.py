@@ -135,6 +135,13 @@ class Session:
     def generation(self) -> int:
         return self._generation
 
+    @property
+    def environment(self):
+        """The shown cloud's collision model (`Environment`), or None before one is open. Read-only
+        queries from other threads are safe."""
+        pipeline = self._pipeline
+        return None if pipeline is None else pipeline.environment
+
     def set_pose_workers(self, n: int) -> None:
         """Processes for pose selection from the next job on (the poses are the same for any number)."""
         if not isinstance(n, int) or n < 1:

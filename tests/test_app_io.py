@@ -224,3 +224,32 @@ def test_a_cloud_in_survey_coordinates_is_drawn_about_a_local_origin(app, tmp_pa
         app.open(SCANS / "scanned_panel_with_hole.ply")
         assert app.session.wait_idle(180)
     assert np.all(app.layers.origin == 0.0)
+
+
+def test_a_campaign_over_the_shown_cloud_draws_its_stations_and_sends_the_robot_to_one(app):
+    """The Campaign panel on the panel scan: a 1 m rail through the robot's base, three candidates."""
+    base = app.shown.T_world_base[:3, 3]
+    panel = app.campaign
+    panel.rail_start.value = tuple(base - [0.5, 0.0, 0.0])
+    panel.rail_end.value = tuple(base + [0.5, 0.0, 0.0])
+    panel.spacing.value = 0.5
+    campaign = panel.start().result(timeout=300)
+    assert campaign is not None and len(campaign.reach.bases) == 3
+    n = len(campaign.stations)
+    assert 1 <= n <= 3 and campaign.n_covered == campaign.n_coverable > 0
+    assert f"**{n} stations**" in panel.summary.content and "coverage" in panel.summary.content
+    frames = [h for h in panel._handles if type(h).__name__ == "FrameHandle"]
+    assert len(frames) == n
+    for frame, s in zip(frames, campaign.stations):
+        np.testing.assert_allclose(np.asarray(frame.position), s.T_world_base[:3, 3] - app.layers.origin, atol=1e-9)
+    assert len(panel.station.options) == n + 1 and not panel.station.disabled
+    # Picking a station replans there with the ordinary pipeline.
+    before = app.session.generation
+    panel.station.value = panel.station.options[1]
+    panel._pick()  # what the dropdown's update does in a browser
+    assert app.session.generation > before and app.session.wait_idle(180)
+    np.testing.assert_allclose(app.shown.T_world_base, campaign.stations[0].T_world_base)
+    # A second run while one is going is refused, not queued.
+    first = panel.start()
+    assert panel.start() is None
+    first.result(timeout=300)
