@@ -33,6 +33,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         f"(default {defaults.halt_overhead} s)")
     p.add_argument("--solver-seconds", type=float, default=defaults.optimiser_time_limit, metavar="S",
                    help=f"routing-solver time per optimised plan (default {defaults.optimiser_time_limit} s)")
+    p.add_argument("--settings", type=Path, default=None, metavar="FILE",
+                   help="a settings file saved by the app (Presets, Save settings): its parameters, task limits "
+                        "and base pose replace the SLD, graph, task and --base options")
     p.add_argument("--out", type=Path, required=True, metavar="DIR",
                    help="folder for plan.json and waypoints.csv (created if missing)")
     p.set_defaults(run=run)
@@ -50,6 +53,13 @@ def run(args: argparse.Namespace) -> int:
     params = params_from_args(args)
     task = task_from_args(args)
     robot = robot_from_args(args)
+    if args.settings is not None:
+        from sldseg.core.settings import read_settings
+
+        settings = read_settings(args.settings)
+        params, task = settings.params, settings.task
+        if settings.T_world_base is not None:
+            robot.T_world_base = settings.T_world_base
     cloud = load_cloud(args.cloud, n_min=params.n_min, radius=params.radius, scale=args.scale)
     plan_params = PlanParams(halt_overhead=args.halt_overhead, optimiser_time_limit=args.solver_seconds)
     pipeline = Pipeline(cloud, robot, task, plan_params=plan_params, pose_workers=args.workers)

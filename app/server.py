@@ -30,6 +30,7 @@ from sldseg.app.session import Published, Session
 from sldseg.app.uploads import UploadStreams, cloud_upload_problem, too_large
 from sldseg.core.clouds.cloud import Cloud
 from sldseg.core.plans.waypoints import Waypoints
+from sldseg.core.settings import MAX_SETTINGS_BYTES
 
 log = logging.getLogger(__name__)
 
@@ -105,6 +106,10 @@ class App:
             problem = too_large(name, size, MAX_PLAN_BYTES)
             if problem is None and not name.lower().endswith(".json"):
                 problem = f"{name!r}: not a plan.json"
+        elif button == self.settings.load._impl.uuid:
+            problem = too_large(name, size, MAX_SETTINGS_BYTES)
+            if problem is None and not name.lower().endswith(".json"):
+                problem = f"{name!r}: not a settings .json file"
         else:
             return None
         return problem

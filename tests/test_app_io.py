@@ -253,3 +253,64 @@ def test_a_campaign_over_the_shown_cloud_draws_its_stations_and_sends_the_robot_
     first = panel.start()
     assert panel.start() is None
     first.result(timeout=300)
+
+
+def test_settings_saved_a_slider_moved_and_loaded_bring_the_slider_back_and_plan_the_same_from_the_cli(
+        app, tmp_path):
+    import json
+
+    from sldseg.app.cli import main
+    from sldseg.core.plans.export import load_plan
+
+    panel = app.settings
+    panel.tau_d.value = 0.15  # a tuned station (the handler submits it, as a browser's change does)
+    panel.submit_params()
+    assert app.session.wait_idle(180)
+    saved = {}
+    client = SimpleNamespace(send_file_download=lambda name, content, **_: saved.update({name: content}))
+    panel._on_save(client)
+    data = saved["sldseg-settings.json"]
+    assert json.loads(data)["params"]["tau_d"] == 0.15
+    panel.tau_d.value = 0.3
+    panel.submit_params()
+    assert app.session.wait_idle(180) and app.shown.result.params.tau_d == 0.3
+    upload(app, panel.load, "settings-1", "station-7.json", data)
+    assert app.uploads.wait_idle(30)
+    assert panel.tau_d.value == 0.15 and not list(app.config.upload_dir.glob("settings-*"))  # read once, not kept
+    assert app.session.wait_idle(180)
+    shown = app.shown
+    assert shown.result.params.tau_d == 0.15 and shown.result.plan.optimised
+    # The command line, given the same file, plans the same.
+    settings_file = tmp_path / "station-7.json"
+    settings_file.write_bytes(data)
+    out = tmp_path / "plan"
+    assert main(["plan", str(shown.cloud_path), "--settings", str(settings_file), "--workers", "1",
+                 "--out", str(out)]) == 0
+    doc = load_plan(out / "plan.json")
+    r = shown.result
+    assert doc["n_slds"] == len(r.slds) and doc["n_with_pose"] == int(r.poses.ok.sum())
+    assert doc["n_segments"] == r.n_segments
+    np.testing.assert_allclose(doc["robot"]["T_world_base"], shown.T_world_base)
+    for name in ("boustrophedon", "segments_boustrophedon", "segments_graph_walk"):  # the deterministic plans
+        assert doc["metrics"]["plans"][name]["cycle_time_s"] == pytest.approx(
+            r.plan.schedules[name].cost.cycle_time_s, rel=1e-9)
+    # A bad file is a notification, the sliders stay and nothing is recomputed.
+    bad = json.loads(data)
+    bad["params"]["radius"] = -1
+    generation = app.session.generation
+    upload(app, panel.load, "settings-2", "bad.json", json.dumps(bad).encode())
+    assert app.uploads.wait_idle(30)
+    assert panel.tau_d.value == 0.15 and app.session.generation == generation
+
+
+def test_reset_to_table_1_puts_every_slider_back(app):
+    from sldseg.core.params import Params
+    from sldseg.core.robot.task import TaskParams
+    from sldseg.core.settings import Settings
+
+    panel = app.settings
+    panel.tau_p.value, panel.clearance.value = 0.1, 0.05
+    panel.apply(Settings())
+    assert app.session.wait_idle(180)
+    assert panel.params() == Params() and panel.task() == TaskParams()
+    assert app.shown.result.params == Params()

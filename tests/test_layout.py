@@ -11,6 +11,7 @@ STAGE = {"params": 0, "adjacency": 0, "atomic": 0, "bundled": 0, "hashing": 0,
          "clouds": 1, "segments": 1,
          "robot": 2,
          "plans": 3, "simulation": 3,
+         "settings": 3,
          "pipeline": 4,
          "campaign": 5}
 

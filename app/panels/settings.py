@@ -1,17 +1,24 @@
-"""The SLDs, Graphs and Task panels: μ, n_min, every τ, the combined graphs, the task limits, the base."""
+"""The SLDs, Graphs, Task, Computation and Presets panels: μ, n_min, every τ, the combined graphs, the
+task limits, the base, the pose workers, and settings reset to Table 1, saved and loaded."""
 
 from __future__ import annotations
 
+import json
 import math
+import uuid
+from dataclasses import replace
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+import viser
 
 from sldseg.app.options import available_cores
 from sldseg.app.session import Request
 from sldseg.core.params import Params
 from sldseg.core.robot.poses import SolverParams
 from sldseg.core.robot.task import TaskParams
+from sldseg.core.settings import Settings, SettingsError, read_settings, settings_document
 
 if TYPE_CHECKING:
     from sldseg.app.server import App
@@ -56,29 +63,82 @@ class SettingsPanel:
                 step=1, hint="Processes for pose selection, used for clouds of more than "
                              f"{SolverParams().region_slds:,} SLDs; the poses are the same for any number")
             self.pose_workers.on_update(lambda _: self.app.session.set_pose_workers(int(self.pose_workers.value)))
+        with gui.add_folder("Presets", expand_by_default=False):
+            self.reset = gui.add_button("Reset to Table 1", hint="Every slider and toggle back to the paper's Table 1 "
+                                                                 "and the default task limits")
+            self.save = gui.add_button("Save settings", icon=viser.Icon.DOWNLOAD,
+                                       hint="Download every parameter, the task limits and the base pose as JSON "
+                                            "(also read by sldseg plan --settings FILE)")
+            self.load = gui.add_upload_button("Load settings", icon=viser.Icon.FILE_UPLOAD, mime_type=".json")
+        app.uploads.register(self.load, settings_upload_name, self._on_load)
+        self.reset.on_click(lambda _: self.apply(Settings()))
+        self.save.on_click(lambda event: self._on_save(event.client))
+        # What the sliders do not show comes from the last settings applied (defaults at first).
+        self._params_base, self._task_base = Params(), TaskParams()
+        self._applying = False  # a settings file moves many sliders: one request for all of them
         for handle in (self.mu, self.n_min, self.tau_theta, self.tau_d, self.tau_p, *self.tau_q,
                        self.use_theta, self.use_p, self.use_q, self.separate):
-            handle.on_update(lambda _: self.submit_params())
+            handle.on_update(lambda _: None if self._applying else self.submit_params())
         for handle in (self.standoff, self.max_angle, self.clearance):
-            handle.on_update(lambda _: self.submit_task())
+            handle.on_update(lambda _: None if self._applying else self.submit_task())
         self.move_base.on_update(lambda _: self._toggle_base_control())
 
     def params(self) -> Params:
         """Params as the sliders set them."""
         combine = ["d"] + [n for n, box in (("theta", self.use_theta), ("p", self.use_p), ("q", self.use_q))
                            if box.value]
-        return Params(radius=self.mu.value / 1000.0, n_min=int(self.n_min.value),
-                      tau_theta=math.radians(self.tau_theta.value), tau_d=self.tau_d.value, tau_p=self.tau_p.value,
-                      tau_q=tuple(math.radians(s.value) for s in self.tau_q), combine=tuple(combine),
-                      separate_across_surfaces=self.separate.value)
+        return replace(self._params_base, radius=self.mu.value / 1000.0, n_min=int(self.n_min.value),
+                       tau_theta=math.radians(self.tau_theta.value), tau_d=self.tau_d.value, tau_p=self.tau_p.value,
+                       tau_q=tuple(math.radians(s.value) for s in self.tau_q), combine=tuple(combine),
+                       separate_across_surfaces=self.separate.value)
 
     def task(self) -> TaskParams:
         """TaskParams as the sliders set them; raises TaskError for limits that contradict."""
         lo, hi = self.standoff.value
         hi = max(hi, lo)
-        nominal = min(max(TaskParams().standoff_nominal, lo), hi)  # the preferred length, kept in range
-        return TaskParams(standoff_min=lo, standoff_nominal=nominal, standoff_max=hi,
-                          max_angle=math.radians(self.max_angle.value), clearance=self.clearance.value)
+        nominal = min(max(self._task_base.standoff_nominal, lo), hi)  # the preferred length, kept in range
+        return replace(self._task_base, standoff_min=lo, standoff_nominal=nominal, standoff_max=hi,
+                       max_angle=math.radians(self.max_angle.value), clearance=self.clearance.value)
+
+    def settings(self) -> Settings:
+        """Everything the panel sets, and the shown base pose."""
+        shown = self.app.shown
+        base = shown.T_world_base if shown is not None else self.app.session.robot.T_world_base
+        return Settings(self.params(), self.task(), np.array(base, dtype=np.float64))
+
+    def apply(self, settings: Settings) -> int:
+        """Move every slider and toggle to `settings` and ask for them (and its base, if it has one) at once."""
+        p, t = settings.params, settings.task
+        self._params_base, self._task_base = p, t
+        self._applying = True
+        try:
+            self.mu.value, self.n_min.value = p.radius * 1000.0, p.n_min
+            self.tau_theta.value, self.tau_d.value, self.tau_p.value = math.degrees(p.tau_theta), p.tau_d, p.tau_p
+            for slider, v in zip(self.tau_q, p.tau_q):
+                slider.value = math.degrees(v)
+            self.use_theta.value, self.use_p.value, self.use_q.value = (n in p.combine for n in ("theta", "p", "q"))
+            self.separate.value = p.separate_across_surfaces
+            self.standoff.value = (t.standoff_min, t.standoff_max)
+            self.max_angle.value, self.clearance.value = math.degrees(t.max_angle), t.clearance
+        finally:
+            self._applying = False
+        base = None if settings.T_world_base is None else np.array(settings.T_world_base, dtype=np.float64)
+        return self.app.session.submit(Request(params=self.params(), task=self.task(), T_world_base=base))
+
+    def _on_save(self, client) -> None:
+        data = (json.dumps(settings_document(self.settings()), indent=1) + "\n").encode()
+        if client is not None:
+            client.send_file_download("sldseg-settings.json", data)
+
+    def _on_load(self, client, name: str, path: Path) -> None:
+        try:
+            settings = read_settings(path)
+        except SettingsError as exc:
+            self.app.notify("Settings not loaded", str(exc).replace(str(path), name))
+            return
+        finally:
+            path.unlink(missing_ok=True)  # a settings file is read once, never kept
+        self.apply(settings)
 
     def submit_params(self) -> int:
         return self.app.session.submit(Request(params=self.params()))
@@ -103,3 +163,8 @@ class SettingsPanel:
     def _base_moved(self, T_world_base: np.ndarray) -> None:
         self.app.robot.place(T_world_base, self.app.layers.show_robot.value)
         self.app.session.submit(Request(T_world_base=T_world_base))
+
+
+def settings_upload_name(name: str) -> str:
+    """The stored name of an uploaded settings file: ``settings-<hex>.json``, fresh each call."""
+    return f"settings-{uuid.uuid4().hex[:8]}.json"
