@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import viser
 
+from sldseg.app import visuals
 from sldseg.app.panels.campaign import CampaignPanel
 from sldseg.app.panels.cloud import CloudPanel
 from sldseg.app.panels.inspect import InspectPanel
@@ -153,7 +154,8 @@ class App:
             with self.server.atomic():
                 self.progress.visible = False
                 self.status.content = (f"**{r.n_segments} segments**, {r.n_isolated} isolated, "
-                                       f"{int(r.poses.ok.sum())}/{len(r.slds)} SLDs posed")
+                                       f"{int(r.poses.ok.sum())}/{len(r.slds)} SLDs posed"
+                                       + visuals.failure_summary(r.poses.status))
                 self.clouds.show(published)
                 self.results.show(published)
                 self.inspect.show(self.view)

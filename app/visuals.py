@@ -8,6 +8,7 @@ from sldseg.core.clouds.sld_io import disc_mesh
 from sldseg.core.params import GRAPH_NAMES, Params
 from sldseg.core.plans.report import metrics_report
 from sldseg.core.plans.waypoints import Waypoints
+from sldseg.core.robot.poses import STATUS_NAMES
 from sldseg.core.segments.clustering import ISOLATED, NO_POSE
 from sldseg.core.segments.graphs import PairCriteria, combined_mask, edge_masks
 
@@ -16,6 +17,35 @@ NO_POSE_RGB = np.array([95, 95, 105], dtype=np.uint8)
 BLAST_RGB = (230, 60, 30)
 LINK_RGB = (60, 120, 230)
 EDGE_RGB = (20, 20, 20)
+
+
+#: Disc colour per pose status (`poses.Status` order): ok, out of reach, joint limits, self-collision,
+#: environment collision, stream blocked.
+STATUS_RGB = np.array([[60, 170, 90], [150, 150, 150], [240, 160, 30], [150, 80, 200], [220, 50, 50],
+                       [50, 120, 230]], dtype=np.uint8)
+
+
+def status_colors(status: np.ndarray) -> np.ndarray:
+    """(m, 3) uint8 colour of each SLD's pose status (m,) int."""
+    return STATUS_RGB[np.asarray(status, dtype=np.int64)]
+
+
+def status_legend(status: np.ndarray) -> str:
+    """Markdown naming each pose status's colour with its count, the failures' reasons after "ok"."""
+    counts = np.bincount(np.asarray(status, dtype=np.int64), minlength=len(STATUS_NAMES))
+    lines = [f"<span style='color:rgb({r},{g},{b})'>■</span> {name.replace('_', ' ')}: {int(n):,}"
+             for name, n, (r, g, b) in zip(STATUS_NAMES, counts, STATUS_RGB.tolist())]
+    return "**Discs by pose status**  \n" + "  \n".join(lines)
+
+
+def failure_summary(status: np.ndarray) -> str:
+    """"" if every SLD has a pose, else e.g. "; 45 without: 26 environment collision, 19 joint limits"."""
+    counts = np.bincount(np.asarray(status, dtype=np.int64), minlength=len(STATUS_NAMES))
+    failed = [(int(n), name.replace("_", " ")) for name, n in zip(STATUS_NAMES[1:], counts[1:]) if n]
+    if not failed:
+        return ""
+    return f"; {sum(n for n, _ in failed):,} without: " + ", ".join(f"{n:,} {name}" for n, name in
+                                                                  sorted(failed, reverse=True))
 
 
 def segment_palette(n: int) -> np.ndarray:

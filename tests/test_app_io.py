@@ -314,3 +314,21 @@ def test_reset_to_table_1_puts_every_slider_back(app):
     assert app.session.wait_idle(180)
     assert panel.params() == Params() and panel.task() == TaskParams()
     assert app.shown.result.params == Params()
+
+
+def test_discs_coloured_by_pose_status_have_a_legend_with_counts(app):
+    from sldseg.app import visuals
+
+    layers = app.layers
+    try:
+        layers.disc_color_by.value = "pose status"
+        layers.redraw()
+        r = app.shown.result
+        np.testing.assert_array_equal(np.asarray(layers._handles["discs"].batched_colors),
+                                      visuals.status_colors(r.poses.status))
+        assert f"ok: {int(r.poses.ok.sum()):,}" in layers.disc_legend.content
+        assert visuals.failure_summary(r.poses.status) in app.status.content
+    finally:
+        layers.disc_color_by.value = "segment"
+        layers.redraw()
+    assert layers.disc_legend.content == ""

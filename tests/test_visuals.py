@@ -132,3 +132,20 @@ def test_view_origin_is_zero_near_the_frame_origin_and_a_whole_metre_centre_far_
     drawn = local(far, origin)
     assert drawn.dtype == np.float32
     np.testing.assert_allclose(drawn.astype(np.float64) + origin, far, atol=1e-6)
+
+
+def test_pose_status_colours_legend_and_summary_count_every_status():
+    from sldseg.core.robot.poses import STATUS_NAMES, Status
+
+    status = np.array([Status.OK] * 5 + [Status.ENVIRONMENT_COLLISION] * 3 + [Status.JOINT_LIMITS] * 2
+                      + [Status.STREAM_BLOCKED], dtype=np.int8)
+    colors = visuals.status_colors(status)
+    assert colors.shape == (11, 3) and colors.dtype == np.uint8
+    assert len({tuple(c) for c in visuals.STATUS_RGB.tolist()}) == len(STATUS_NAMES)  # one colour each
+    np.testing.assert_array_equal(colors[5], visuals.STATUS_RGB[Status.ENVIRONMENT_COLLISION])
+    legend = visuals.status_legend(status)
+    for name, n in (("ok", 5), ("environment collision", 3), ("joint limits", 2), ("stream blocked", 1),
+                    ("out of reach", 0), ("self collision", 0)):
+        assert f"{name}: {n}" in legend
+    assert visuals.failure_summary(status) == "; 6 without: 3 environment collision, 2 joint limits, 1 stream blocked"
+    assert visuals.failure_summary(status[:5]) == ""

@@ -39,12 +39,24 @@ class LayersPanel:
                                                   "against the dose of rows 2μ apart at the spot speed")
             self.legend = gui.add_markdown("")
             self.show_discs = gui.add_checkbox("SLD discs", True)
+            self.disc_color_by = gui.add_dropdown("Colour discs by", ("segment", "pose status"),
+                                                  hint="pose status: why an SLD has no pose, at a glance")
+            self.disc_legend = gui.add_markdown("")
             self.show_edges = gui.add_checkbox("Combined graph", False)
             self.show_paths = gui.add_checkbox("Blast paths", True)
             self.show_robot = gui.add_checkbox("Robot", True)
         self.color_by.on_update(lambda _: self.redraw())
+        self.disc_color_by.on_update(lambda _: self.redraw())
         for handle in (self.show_cloud, self.show_discs, self.show_edges, self.show_paths, self.show_robot):
             handle.on_update(lambda _: self.apply_visibility())
+
+    def _disc_colors(self, r) -> np.ndarray:
+        """Disc colours of a result by the chosen quantity, and their legend."""
+        if self.disc_color_by.value == "pose status":
+            self.disc_legend.content = visuals.status_legend(r.poses.status)
+            return visuals.status_colors(r.poses.status)
+        self.disc_legend.content = ""
+        return visuals.label_colors(r.labels)
 
     def _cloud_colors(self, published: Published, keep) -> np.ndarray:
         """Colours of the shown points ``keep`` (an index or slice) by the chosen quantity, and its legend."""
@@ -109,7 +121,7 @@ class LayersPanel:
                 # Lifted 3 mm along the normal, so the discs are not buried in their own points.
                 batched_positions=visuals.local(r.slds.centres + 0.003 * r.slds.normals, self.origin),
                 batched_scales=np.full(len(r.slds), r.slds.radius, dtype=np.float32),
-                batched_colors=visuals.label_colors(r.labels), side="double", visible=self.show_discs.value)
+                batched_colors=self._disc_colors(r), side="double", visible=self.show_discs.value)
             layers["discs"].on_click(app.inspect.on_disc_click)
         i, j = r.edges
         layers["graph"] = scene.add_line_segments("/graph", visuals.edge_segments(r.slds.centres, i, j, self.origin),
