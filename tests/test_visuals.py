@@ -149,3 +149,30 @@ def test_pose_status_colours_legend_and_summary_count_every_status():
         assert f"{name}: {n}" in legend
     assert visuals.failure_summary(status) == "; 6 without: 3 environment collision, 2 joint limits, 1 stream blocked"
     assert visuals.failure_summary(status[:5]) == ""
+
+
+def test_the_frame_top_and_side_views_look_at_the_cloud_from_where_they_say():
+    from types import SimpleNamespace
+
+    from sldseg.app.panels.layers import view_from
+    from sldseg.core.robot.model import base_pose
+
+    rng = np.random.default_rng(0)
+    points = rng.uniform([2.0, -1.0, 1.0], [4.0, 1.0, 2.0], (500, 3))
+    base = base_pose(0.0, 0.0, 0.0)  # the robot on the -x side of the cloud
+    centre = points.mean(axis=0)
+    for view in ("frame", "top", "side"):
+        client = SimpleNamespace(camera=SimpleNamespace())
+        view_from(client, points, base, view)
+        cam = client.camera
+        np.testing.assert_allclose(cam.look_at, centre)
+        offset = np.asarray(cam.position) - centre
+        if view == "top":
+            np.testing.assert_allclose(offset[:2], 0.0, atol=1e-12)
+            assert offset[2] > 2.0 and np.asarray(cam.up_direction)[0] > 0.99  # robot (-x) at the bottom
+        elif view == "side":
+            assert abs(offset[2]) < 1e-12 and offset[0] < -2.0  # level, from the robot's side
+        else:
+            assert offset[0] < 0.0  # from the robot's side
+    with pytest.raises(ValueError, match="unknown view"):
+        view_from(SimpleNamespace(camera=SimpleNamespace()), points, base, "under")

@@ -45,7 +45,11 @@ class LayersPanel:
             self.show_edges = gui.add_checkbox("Combined graph", False)
             self.show_paths = gui.add_checkbox("Blast paths", True)
             self.show_robot = gui.add_checkbox("Robot", True)
+            self.views = gui.add_button_group("View", ("Frame", "Top", "Side"),
+                                              hint="Frame: the cloud from the robot's side; Top: from above; "
+                                                   "Side: level, from the robot's side")
         self.color_by.on_update(lambda _: self.redraw())
+        self.views.on_click(lambda event: self.look(event.client, event.target.value.lower()))
         self.disc_color_by.on_update(lambda _: self.redraw())
         for handle in (self.show_cloud, self.show_discs, self.show_edges, self.show_paths, self.show_robot):
             handle.on_update(lambda _: self.apply_visibility())
@@ -173,6 +177,15 @@ class LayersPanel:
         if shown is not None:
             frame_camera(client, shown.cloud.points, shown.T_world_base, self.origin)
 
+    def look(self, client: viser.ClientHandle | None, view: str) -> None:
+        """Move one tab's camera (all tabs' when client is None) to the view "frame", "top" or "side"."""
+        shown = self.app.shown
+        if shown is None:
+            return
+        clients = [client] if client is not None else list(self.app.server.get_clients().values())
+        for c in clients:
+            view_from(c, shown.cloud.points, shown.T_world_base, view, self.origin)
+
     def set_origin(self, origin: np.ndarray) -> None:
         """Draw everything about `origin` (3,) m from now on (`visuals.view_origin`), the robot too."""
         self.origin = np.asarray(origin, dtype=np.float64)
@@ -192,4 +205,28 @@ def frame_camera(client: viser.ClientHandle, points: np.ndarray, T_world_base: n
     side = np.cross(towards_robot, [0.0, 0.0, 1.0])
     side = side / np.linalg.norm(side) if np.linalg.norm(side) > 1e-6 else np.array([1.0, 0.0, 0.0])
     client.camera.position = centre + extent * (0.9 * towards_robot + 1.0 * side + [0.0, 0.0, -0.3])
+    client.camera.look_at = centre
+
+
+def view_from(client: viser.ClientHandle, points: np.ndarray, T_world_base: np.ndarray, view: str,
+              origin: np.ndarray = visuals.NO_ORIGIN) -> None:
+    """Put the camera on the cloud (n, 3): "frame" (`frame_camera`), "top" (straight down, the robot's
+    side at the bottom of the picture) or "side" (level, from the robot's side)."""
+    if view == "frame":
+        frame_camera(client, points, T_world_base, origin)
+        return
+    centre = points.mean(axis=0) - origin
+    extent = max(float(np.linalg.norm(np.ptp(points, axis=0))), 0.5)
+    towards_robot = T_world_base[:3, 3] - origin - centre
+    towards_robot[2] = 0.0
+    n = np.linalg.norm(towards_robot)
+    towards_robot = towards_robot / n if n > 1e-9 else np.array([1.0, 0.0, 0.0])
+    if view == "top":
+        client.camera.up_direction = -towards_robot  # screen up points away: the robot's side at the bottom
+        client.camera.position = centre + [0.0, 0.0, 1.6 * extent]
+    elif view == "side":
+        client.camera.up_direction = (0.0, 0.0, 1.0)
+        client.camera.position = centre + 1.6 * extent * towards_robot
+    else:
+        raise ValueError(f"unknown view {view!r}: frame, top or side")
     client.camera.look_at = centre
