@@ -123,7 +123,8 @@ class SettingsPanel:
         finally:
             self._applying = False
         base = None if settings.T_world_base is None else np.array(settings.T_world_base, dtype=np.float64)
-        return self.app.session.submit(Request(params=self.params(), task=self.task(), T_world_base=base))
+        # The file's values themselves: a slider may hold a value only to its step or range.
+        return self.app.session.submit(Request(params=p, task=t, T_world_base=base))
 
     def _on_save(self, client) -> None:
         data = (json.dumps(settings_document(self.settings()), indent=1) + "\n").encode()
