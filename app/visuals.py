@@ -21,8 +21,10 @@ EDGE_RGB = (20, 20, 20)
 
 #: Disc colour per pose status (`poses.Status` order): ok, out of reach, joint limits, self-collision,
 #: environment collision, stream blocked.
-STATUS_RGB = np.array([[60, 170, 90], [150, 150, 150], [240, 160, 30], [150, 80, 200], [220, 50, 50],
+STATUS_RGB = np.array([[60, 170, 90], [40, 40, 40], [240, 160, 30], [150, 80, 200], [220, 50, 50],
                        [50, 120, 230]], dtype=np.uint8)
+#: The swatch markdown can show for each (viser's markdown renders no inline HTML colours).
+STATUS_SWATCHES = ("🟩", "⬛", "🟧", "🟪", "🟥", "🟦")
 
 
 def status_colors(status: np.ndarray) -> np.ndarray:
@@ -33,9 +35,26 @@ def status_colors(status: np.ndarray) -> np.ndarray:
 def status_legend(status: np.ndarray) -> str:
     """Markdown naming each pose status's colour with its count, the failures' reasons after "ok"."""
     counts = np.bincount(np.asarray(status, dtype=np.int64), minlength=len(STATUS_NAMES))
-    lines = [f"<span style='color:rgb({r},{g},{b})'>■</span> {name.replace('_', ' ')}: {int(n):,}"
-             for name, n, (r, g, b) in zip(STATUS_NAMES, counts, STATUS_RGB.tolist())]
+    lines = [f"{swatch} {name.replace('_', ' ')}: {int(n):,}"
+             for name, n, swatch in zip(STATUS_NAMES, counts, STATUS_SWATCHES)]
     return "**Discs by pose status**  \n" + "  \n".join(lines)
+
+
+def segment_legend(labels: np.ndarray) -> str:
+    """Markdown naming what the segment colours hold: segments and their largest sizes, isolated
+    SLDs (light grey) and SLDs without a pose (dark grey), with counts."""
+    labels = np.asarray(labels)
+    sizes = np.sort(np.bincount(labels[labels >= 0]))[::-1] if (labels >= 0).any() else np.zeros(0, int)
+    largest = ", ".join(f"{int(n):,}" for n in sizes[:5]) + (", …" if len(sizes) > 5 else "")
+    return (f"**{len(sizes):,} segments**, one colour each" + (f" (largest {largest} SLDs)" if len(sizes) else "")
+            + f"  \n⬜ isolated: {int((labels == ISOLATED).sum()):,}  \n⬛ no pose: {int((labels == NO_POSE).sum()):,}")
+
+
+def height_legend(points: np.ndarray) -> str:
+    """Markdown of the height colouring's ends (m)."""
+    if len(points) == 0:
+        return ""
+    return f"**Height** 🟦 {points[:, 2].min():.2f} m → 🟨 {points[:, 2].max():.2f} m"
 
 
 def failure_summary(status: np.ndarray) -> str:

@@ -144,6 +144,7 @@ def test_pose_status_colours_legend_and_summary_count_every_status():
     assert len({tuple(c) for c in visuals.STATUS_RGB.tolist()}) == len(STATUS_NAMES)  # one colour each
     np.testing.assert_array_equal(colors[5], visuals.STATUS_RGB[Status.ENVIRONMENT_COLLISION])
     legend = visuals.status_legend(status)
+    assert "<" not in legend  # viser's markdown shows no inline HTML: swatches are characters
     for name, n in (("ok", 5), ("environment collision", 3), ("joint limits", 2), ("stream blocked", 1),
                     ("out of reach", 0), ("self collision", 0)):
         assert f"{name}: {n}" in legend
@@ -176,3 +177,13 @@ def test_the_frame_top_and_side_views_look_at_the_cloud_from_where_they_say():
             assert offset[0] < 0.0  # from the robot's side
     with pytest.raises(ValueError, match="unknown view"):
         view_from(SimpleNamespace(camera=SimpleNamespace()), points, base, "under")
+
+
+def test_segment_and_height_legends_count_what_the_colours_hold():
+    labels = np.array([0, 0, 0, 1, 1, 2, ISOLATED, ISOLATED, NO_POSE])
+    legend = visuals.segment_legend(labels)
+    assert "**3 segments**" in legend and "largest 3, 2, 1 SLDs" in legend
+    assert "isolated: 2" in legend and "no pose: 1" in legend
+    assert "**0 segments**" in visuals.segment_legend(np.array([ISOLATED]))
+    points = np.array([[0.0, 0.0, 0.25], [1.0, 1.0, 1.75]])
+    assert visuals.height_legend(points) == "**Height** 🟦 0.25 m → 🟨 1.75 m"

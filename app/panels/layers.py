@@ -59,7 +59,7 @@ class LayersPanel:
         if self.disc_color_by.value == "pose status":
             self.disc_legend.content = visuals.status_legend(r.poses.status)
             return visuals.status_colors(r.poses.status)
-        self.disc_legend.content = ""
+        self.disc_legend.content = visuals.segment_legend(r.labels)
         return visuals.label_colors(r.labels)
 
     def _cloud_colors(self, published: Published, keep) -> np.ndarray:
@@ -67,6 +67,7 @@ class LayersPanel:
         r, by = published.result, self.color_by.value
         self.legend.content = ""
         if by == "segment":
+            self.legend.content = visuals.segment_legend(r.labels) + "  \nlight grey: points on no disc"
             return visuals.point_colors_by_segment(r.slds.point_labels[keep], r.labels)
         if by == "blast dose" and r.coverage is not None:
             c = r.coverage
@@ -77,6 +78,8 @@ class LayersPanel:
                                        summary["over_above"])
         if by == "blast dose":
             self.legend.content = "The blast dose follows with the optimised plans…"
+        else:
+            self.legend.content = visuals.height_legend(published.cloud.points[keep])
         return visuals.height_colors(published.cloud.points[keep])
 
     def redraw(self) -> None:
