@@ -3,12 +3,9 @@ points, spherical scans and damaged or lying files. Every file is written here w
 
 from __future__ import annotations
 
-import json
 import math
 import re
 import struct
-import subprocess
-import sys
 import uuid
 from pathlib import Path
 
@@ -22,6 +19,7 @@ from sldseg.core.clouds import cloud as cloud_module  # noqa: E402
 from sldseg.core.clouds.cloud import CloudError, load_cloud  # noqa: E402
 from sldseg.core.clouds.sld import generate_slds  # noqa: E402
 from sldseg.core.params import Params  # noqa: E402
+from tests.test_cloud_hostile import load_in_subprocess  # noqa: E402
 
 MB = 1024**2
 
@@ -282,21 +280,6 @@ def lying_e57(path: Path, claimed: int = 10**8) -> Path:
     return rewrite_xml(path, b'recordCount="10000"', f'recordCount="{claimed}"'.encode())
 
 
-_MEASURE = """
-import json, resource, sys, tracemalloc
-import numpy, pye57
-from sldseg.core.clouds.cloud import CloudError, load_cloud
-before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-tracemalloc.start()
-try:
-    load_cloud(sys.argv[1])
-    message = None
-except CloudError as e:
-    message = str(e)
-peak = tracemalloc.get_traced_memory()[1]
-after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-print(json.dumps({"message": message, "traced": peak, "rss": (after - before) * 1024}))
-"""
 
 
 def test_lying_point_count_fails_in_bounded_memory(tmp_path):
@@ -304,9 +287,7 @@ def test_lying_point_count_fails_in_bounded_memory(tmp_path):
     assert path.stat().st_size < 2 * MB
     with pye57.E57(str(path)) as e57:  # the lie is well formed: libE57 itself believes it
         assert e57.get_header(0).point_count == 10**8
-    run = subprocess.run([sys.executable, "-c", _MEASURE, str(path)], capture_output=True, text=True, timeout=120)
-    assert run.returncode == 0, run.stderr[-2000:]
-    out = json.loads(run.stdout.strip().splitlines()[-1])
+    out = load_in_subprocess(path)
     assert out["message"] is not None, out
     assert re.search(err(path, r"truncated or lying E57 file: scan 0 \('liar'\) declares 100000000 points"),
                      out["message"]), out

@@ -85,7 +85,7 @@ def lying_ply(path: Path, claimed: int = 10**8) -> Path:
 
 _MEASURE = """
 import json, resource, sys, tracemalloc
-import laspy, numpy, open3d, scipy  # imported before the baseline
+import laspy, numpy, open3d, pye57, scipy  # imported before the baseline
 from sldseg.core.clouds.cloud import CloudError, load_cloud
 before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 tracemalloc.start()
