@@ -10,6 +10,11 @@ The algorithm is greedy and sequential (each disc registers points that later se
 so the loop over voxels is compiled with numba; everything around it is vectorised numpy.
 A group that fails the planarity test or has fewer than n_min points is recorded as a reject
 and the voxel tries another seed, up to ``Params.seed_attempts`` times.
+
+A large cloud is worked in tiles: slabs of voxel columns along x (the voxels' sort order), each
+with one column of halo on either side, run one after another with the registration state of
+the halo carried over. A seed's group lies in its 27-voxel block, so a slab's discs read and
+register only points in the slab and its halo, and the SLDs are the same for any tile size.
 """
 
 from __future__ import annotations
@@ -21,11 +26,14 @@ import numba
 import numpy as np
 
 from sldseg.core.clouds.orient import orient_consistently
-from sldseg.core.clouds.voxels import VoxelGridError, block_voxels, build_voxel_grid
+from sldseg.core.clouds.voxels import VoxelGrid, VoxelGridError, block_voxels, build_voxel_grid, voxel_bounds
 from sldseg.core.params import Params
 
 #: Points per block of the greedy loop between progress reports.
 _PROGRESS_POINTS = 250_000
+#: Points per tile, halo included, above which a cloud is worked tile by tile (a slab is never
+#: narrower than one voxel column, so a tile can hold more).
+TILE_POINTS = 4_000_000
 
 #: Reasons a point group gave no SLD, as stored in ``SLDs.rejected_reasons``.
 REJECT_TOO_FEW = 1
@@ -91,49 +99,96 @@ class SLDs:
 
 
 def generate_slds(points: np.ndarray, normals: np.ndarray | None = None, params: Params = Params(),
-                  progress: Callable[[float], None] | None = None) -> SLDs:
+                  progress: Callable[[float], None] | None = None, tile_points: int = TILE_POINTS) -> SLDs:
     """SLDs of a cloud.
 
     points: (n, 3) float64 positions (m). normals: optional (n, 3) point normals (mesh or
     sensor-facing) used only to choose each disc normal's sign; without them the signs are
     made consistent across the surface (see ``sldseg.core.clouds.orient``). Same input and seed give the
-    same SLDs. ``progress(fraction)`` is called after the voxel grid is built and then after
-    every block of about ``_PROGRESS_POINTS`` points (tenths of a second on one core), so an
-    exception it raises stops the work quickly.
+    same SLDs, for any ``tile_points`` (the working set's size in points; see the module docstring).
+    ``progress(fraction)`` is called after the first voxel grid is built and then after every
+    block of about ``_PROGRESS_POINTS`` points (tenths of a second on one core), so an exception it
+    raises stops the work quickly.
     """
     report = progress or (lambda fraction: None)
     pts = _as_points(points)
     nrm = _as_normals(normals, len(pts))
     try:
-        grid = build_voxel_grid(pts, params.voxel_size)
+        voxel_bounds(pts, params.voxel_size)
     except VoxelGridError as e:
         raise SLDError(f"the coordinates cannot be voxelised at μ = {params.radius:.4g} m: {e}") from None
-    report(0.2)
-    sorted_pts = np.ascontiguousarray(pts[grid.order])
-    sorted_nrm = np.ascontiguousarray(nrm[grid.order]) if nrm is not None else np.zeros((0, 3))
-    rng = np.random.default_rng(params.seed)
-    draws = rng.random((grid.n_voxels, params.seed_attempts))
+    if tile_points < 1:
+        raise SLDError(f"tile_points must be positive, got {tile_points!r}")
 
-    (centres, disc_normals, n_points, eigenvalues, labels_sorted, seeds_sorted, disc_voxel,
-     rejected_sorted, rejected_reasons) = _greedy_discs(sorted_pts, sorted_nrm, grid, draws, params, report)
+    n = len(pts)
+    labels = np.full(n, -1, dtype=np.int64)
+    tried = np.zeros(n, dtype=np.bool_)
+    rng = np.random.default_rng(params.seed)
+    parts, done, n_discs = [], 0, 0
+    for select, first, last in _slabs(pts, params.voxel_size, tile_points):
+        grid = build_voxel_grid(pts[select], params.voxel_size)
+        if not parts:
+            report(0.2)
+        column = grid.keys // grid.strides[0] + grid.origin[0]
+        v0, v1 = (int(v) for v in np.searchsorted(column, [first, last + 1]))
+        where = grid.order if isinstance(select, slice) else select[grid.order]  # input index of each sorted point
+        at = done
+
+        def block_done(v: int, at: int = at, grid: VoxelGrid = grid, v0: int = v0) -> None:
+            report(0.2 + 0.8 * min(at + grid.starts[v] - grid.starts[v0], n) / n)
+
+        tile_labels, tile_tried, *discs, seeds, disc_voxel, (rejected, reasons) = _greedy_discs(
+            pts[where], nrm[where] if nrm is not None else np.zeros((0, 3)), grid,
+            rng.random((v1 - v0, params.seed_attempts)), params, block_done, labels[where], tried[where], v0, v1)
+        new = tile_labels >= 0
+        new &= labels[where] < 0
+        labels[where[new]] = tile_labels[new] + n_discs
+        tried[where] = tile_tried
+        parts.append((*discs, where[seeds], grid.coords_of(disc_voxel), where[rejected], reasons))
+        n_discs += len(seeds)
+        done += int(grid.starts[v1] - grid.starts[v0])
+
+    centres, disc_normals, n_points, eigenvalues, seed_indices, voxels, rejected_seeds, rejected_reasons = (
+        np.concatenate(arrays) for arrays in zip(*parts))
     if nrm is None and len(centres):
         disc_normals = orient_consistently(centres, disc_normals, link_radius=2.0 * params.radius)
-
-    point_labels = np.empty(len(pts), dtype=np.int64)
-    point_labels[grid.order] = labels_sorted
     return SLDs(
         centres=centres,
         normals=disc_normals,
         radius=float(params.radius),
         n_points=n_points,
         eigenvalues=eigenvalues,
-        point_labels=point_labels,
-        seed_indices=grid.order[seeds_sorted],
-        voxels=grid.coords_of(disc_voxel),
-        voxel_size=grid.voxel_size,
-        rejected_seeds=grid.order[rejected_sorted],
+        point_labels=labels,
+        seed_indices=seed_indices,
+        voxels=voxels,
+        voxel_size=float(params.voxel_size),
+        rejected_seeds=rejected_seeds,
         rejected_reasons=rejected_reasons,
     )
+
+
+def _slabs(pts: np.ndarray, voxel_size: float, tile_points: int):
+    """Yield (select, first, last) for each slab of voxel columns first..last (integer x voxel
+    coordinates) in ascending x, select being the input indices of the points in the slab and
+    its halo (columns first - 1 and last + 1): ascending (s,) int64, or ``slice(None)`` for a
+    cloud that fits one tile. Slabs hold at most ``tile_points`` points with their halo, or one
+    column."""
+    column = np.floor(pts[:, 0] / voxel_size).astype(np.int64)
+    lo = int(column.min())
+    cumulative = np.concatenate([[0], np.cumsum(np.bincount(column - lo))])  # points in columns < k
+    n_columns = len(cumulative) - 1
+    if len(pts) <= tile_points:
+        yield slice(None), lo, lo + n_columns - 1
+        return
+    first = 0
+    while first < n_columns:
+        # The last column whose slab, halo included (columns first - 1 .. last + 1), holds at most tile_points.
+        below = cumulative[max(first - 1, 0)]
+        last = int(np.searchsorted(cumulative, below + tile_points, side="right")) - 3
+        last = min(max(last, first), n_columns - 1)
+        if cumulative[last + 1] > cumulative[first]:
+            yield (np.flatnonzero((column >= lo + first - 1) & (column <= lo + last + 1)), lo + first, lo + last)
+        first = last + 1
 
 
 def _as_points(points: np.ndarray) -> np.ndarray:
@@ -156,24 +211,32 @@ def _as_normals(normals: np.ndarray | None, n: int) -> np.ndarray | None:
     return np.where(np.isfinite(nrm), nrm, 0.0)
 
 
-def _greedy_discs(pts, nrm, grid, draws, params: Params, report: Callable[[float], None]):
-    """Run the greedy kernel over the voxels in blocks of about ``_PROGRESS_POINTS`` points,
-    reporting progress (0.2 to 1) between blocks; the result is that of one pass."""
-    n, n_vox, attempts = len(pts), grid.n_voxels, draws.shape[1]
-    out = (np.full(n, -1, dtype=np.int64), np.zeros(n, dtype=np.bool_),  # labels, tried
-           np.empty((n_vox, 3)), np.empty((n_vox, 3)), np.empty(n_vox, dtype=np.int64),  # centres, normals, n
-           np.empty((n_vox, 3)), np.empty(n_vox, dtype=np.int64), np.empty(n_vox, dtype=np.int64),  # λ, seed, voxel
-           np.empty(n_vox * attempts, dtype=np.int64), np.empty(n_vox * attempts, dtype=np.int8))  # rejects
-    bounds = np.unique(np.searchsorted(grid.starts, np.arange(0, n, _PROGRESS_POINTS)[1:]))
+def _greedy_discs(pts, nrm, grid: VoxelGrid, draws, params: Params, block_done: Callable[[int], None],
+                  labels, tried, v0: int, v1: int):
+    """Run the greedy kernel over voxels v0..v1-1 of ``grid`` (their seed draws, (v1 - v0, attempts)),
+    on the grid's sorted points pts with labels (any value >= 0: registered) and tried as the
+    state, in blocks of about ``_PROGRESS_POINTS`` points, calling ``block_done(v)`` after each
+    block up to voxel v. Returns (labels, tried, centres, normals, n_points, eigenvalues, seeds,
+    disc voxels, (rejected seeds, reasons)): new labels count discs from 0, seeds and rejected
+    seeds index pts, disc voxels index the grid."""
+    n_new, attempts = v1 - v0, draws.shape[1]
+    padded = np.zeros((grid.n_voxels, attempts))
+    padded[v0:v1] = draws
+    out = (labels, tried,
+           np.empty((n_new, 3)), np.empty((n_new, 3)), np.empty(n_new, dtype=np.int64),  # centres, normals, n
+           np.empty((n_new, 3)), np.empty(n_new, dtype=np.int64), np.empty(n_new, dtype=np.int64),  # λ, seed, voxel
+           np.empty(n_new * attempts, dtype=np.int64), np.empty(n_new * attempts, dtype=np.int8))  # rejects
+    cuts = grid.starts[v0] + np.arange(0, grid.starts[v1] - grid.starts[v0], _PROGRESS_POINTS)[1:]
+    bounds = np.unique(np.searchsorted(grid.starts, cuts))
     m = r = 0
-    for v0, v1 in zip([0, *bounds.tolist()], [*bounds.tolist(), n_vox]):
-        m, r = _sld_kernel(pts, nrm, grid.starts, grid.keys, grid.strides, draws, float(params.radius),
+    for b0, b1 in zip([v0, *bounds.tolist()], [*bounds.tolist(), v1]):
+        m, r = _sld_kernel(pts, nrm, grid.starts, grid.keys, grid.strides, padded, float(params.radius),
                            float(params.registration_tolerance), int(params.n_min), float(params.min_planarity),
-                           v0, v1, m, r, *out)
-        report(0.2 + 0.8 * v1 / n_vox)
-    labels, _, centres, normals, n_points, eigenvalues, seeds, disc_voxel, rejected, reasons = out
-    return (centres[:m].copy(), normals[:m].copy(), n_points[:m].copy(), eigenvalues[:m].copy(),
-            labels, seeds[:m].copy(), disc_voxel[:m].copy(), rejected[:r].copy(), reasons[:r].copy())
+                           b0, b1, m, r, *out)
+        block_done(b1)
+    labels, tried, centres, normals, n_points, eigenvalues, seeds, disc_voxel, rejected, reasons = out
+    return (labels, tried, centres[:m], normals[:m], n_points[:m], eigenvalues[:m], seeds[:m], disc_voxel[:m],
+            (rejected[:r], reasons[:r]))
 
 
 @numba.njit(cache=True)

@@ -78,7 +78,7 @@ class VoxelGrid:
 def build_voxel_grid(points: np.ndarray, voxel_size: float) -> VoxelGrid:
     """Sort (n, 3) points (m) into voxels of edge ``voxel_size`` (m)."""
     pts = np.ascontiguousarray(points, dtype=np.float64)
-    lo_f, hi_f = _voxel_bounds(pts, voxel_size)
+    lo_f, hi_f = voxel_bounds(pts, voxel_size)
     lo = lo_f.astype(np.int64) - 1
     hi = hi_f.astype(np.int64) + 1
     dims = hi - lo + 1
@@ -101,7 +101,7 @@ def build_voxel_grid(points: np.ndarray, voxel_size: float) -> VoxelGrid:
     )
 
 
-def _voxel_bounds(pts: np.ndarray, voxel_size: float) -> tuple[np.ndarray, np.ndarray]:
+def voxel_bounds(pts: np.ndarray, voxel_size: float) -> tuple[np.ndarray, np.ndarray]:
     """(3,) float lowest and highest integer voxel coordinates; refuses coordinates int64 keys cannot hold.
 
     Checked in float before any cast: ``np.floor(1e300 / s).astype(np.int64)`` wraps silently.
