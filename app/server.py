@@ -160,6 +160,7 @@ class App:
                 self.results.show(published)
                 self.inspect.show(self.view)
                 self.layers.draw(published)
+                self.campaign.on_published(published)
             self.inspect.show_segment()
 
     def show_review(self, path: Path, document: dict, view: Waypoints, cloud: Cloud | None,

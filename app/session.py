@@ -24,7 +24,7 @@ import numpy as np
 from sldseg.core.clouds.cloud import Cloud, load_cloud
 from sldseg.core.clouds.sld import generate_slds
 from sldseg.core.params import Params
-from sldseg.core.pipeline import Pipeline, Result, sld_key
+from sldseg.core.pipeline import Pipeline, Result, SLDFilter, sld_key
 from sldseg.core.robot.environment import Environment
 from sldseg.core.robot.model import Robot
 from sldseg.core.robot.placement import suggest_base
@@ -48,6 +48,12 @@ class Request:
     T_world_base: np.ndarray | None = None
     scale: float | None = None
     """Multiplies the file's coordinates (0.001 for millimetres): a new scale opens the cloud again."""
+    only: SLDFilter | object | None = None
+    """The SLDs to pose and plan (a campaign station's share), or ``EVERY_SLD``."""
+
+
+EVERY_SLD = object()
+"""``Request.only`` for all of the cloud's SLDs again."""
 
 
 @dataclass(frozen=True)
@@ -221,10 +227,13 @@ class Session:
         if path != self._cloud_path or scale != self.scale:
             return self._run_new_cloud(path, scale, params, task, generation)
         if resample_needed(self._pipeline.cloud, params):  # a mesh sampled for another μ or n_min
-            return self._run_new_cloud(path, scale, params, task, generation, base=self.robot.T_world_base.copy())
+            return self._run_new_cloud(path, scale, params, task, generation, base=self.robot.T_world_base.copy(),
+                                       only=request.only)
         self._pipeline.use_pose_workers(self.pose_workers)
         if request.T_world_base is not None:
             self._pipeline.set_base(request.T_world_base)
+        if request.only is not None:
+            self._pipeline.set_only(None if request.only is EVERY_SLD else request.only)
         self._pipeline.set_task(task)
         result = self._pipeline.run(params, progress=self._reporter(generation), optimise=False)
         self.params, self.task = params, task
@@ -233,10 +242,10 @@ class Session:
                          result=result, T_world_base=self.robot.T_world_base.copy(), task=task)
 
     def _run_new_cloud(self, path: Path, scale: float, params: Params, task: TaskParams, generation: int,
-                       base: np.ndarray | None = None) -> Published | None:
+                       base: np.ndarray | None = None, only: SLDFilter | object | None = None) -> Published | None:
         """Open a cloud (or the current one at another scale, or re-sampled), place the robot
-        unless ``base`` (4, 4) is given, and compute; the old cloud stays current until this
-        succeeds, and comes back if anything fails."""
+        unless ``base`` (4, 4) is given, and compute (only the SLDs ``only`` chooses, with a
+        ``base``); the old cloud stays current until this succeeds, and comes back if anything fails."""
         previous_base = self.robot.T_world_base.copy()
         is_new = path != self._cloud_path
         pipeline: Pipeline | None = None
@@ -247,6 +256,8 @@ class Session:
                                 environment=staged.environment.result(), pose_workers=self.pose_workers)
             if staged.slds is not None and staged.slds[0] == sld_key(params) and staged.slds[1].done():
                 pipeline.reuse_slds(params, staged.slds[1].result())
+            if base is not None and only is not None and only is not EVERY_SLD:
+                pipeline.set_only(only)
             result = pipeline.run(params, progress=self._reporter(generation), optimise=False)
             self._check(generation)
         except Superseded:
@@ -269,8 +280,8 @@ class Session:
                 self._unusable(path)
             return None
         if base is None:
-            with self._lock:  # the previous cloud's base means nothing for this one
-                self._desired = dataclasses.replace(self._desired, T_world_base=None)
+            with self._lock:  # the previous cloud's base and station mean nothing for this one
+                self._desired = dataclasses.replace(self._desired, T_world_base=None, only=None)
         if self._pipeline is not None:
             self._pipeline.close()
         self._pipeline, self._cloud_path, self._staged = pipeline, path, None

@@ -9,13 +9,17 @@ process, with 1 and 2 local worker processes (pools started inside the call, as 
 on a local Dask cluster of 2 single-threaded workers (started beforehand), as ratios over the
 one-process time; every run's answer is checked equal to the one-process one.
 
-    .venv/bin/python bench/bench_campaign.py [--points 10000000] [--spacing 1.0] [--candidates 6]
+    .venv/bin/python bench/bench_campaign.py [--points 10000000] [--spacing 1.0] [--candidates 6] [--end-to-end-only]
+
+The cloud is written by a child process, so that this process's peak memory is the run's own.
 """
 
 from __future__ import annotations
 
 import argparse
 import resource
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -25,6 +29,36 @@ import numpy as np
 
 def peak_mb(who: int) -> float:
     return resource.getrusage(who).ru_maxrss / 1024.0
+
+
+class FootprintPeak:
+    """The highest summed resident memory of this process and all its descendants (MB), sampled every 0.2 s
+    on a thread while in the context: the number that must fit the machine."""
+
+    def __enter__(self) -> FootprintPeak:
+        import threading
+
+        self.peak, self._stop = 0.0, threading.Event()
+        self._thread = threading.Thread(target=self._sample, daemon=True)
+        self._thread.start()
+        return self
+
+    def _sample(self) -> None:
+        import psutil  # a dependency of dask distributed
+
+        me = psutil.Process()
+        while not self._stop.wait(0.2):
+            total = 0
+            for p in [me, *me.children(recursive=True)]:
+                try:
+                    total += p.memory_info().rss
+                except psutil.Error:
+                    pass
+            self.peak = max(self.peak, total / 1e6)
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join()
 
 
 def span_cloud(n: int, path: Path) -> None:
@@ -44,7 +78,12 @@ def main() -> None:
     parser.add_argument("--points", type=int, default=10_000_000)
     parser.add_argument("--spacing", type=float, default=1.0)
     parser.add_argument("--candidates", type=int, default=6)
+    parser.add_argument("--end-to-end-only", action="store_true", help="skip the speed-up runs")
+    parser.add_argument("--write", nargs=2, metavar=("PATH", "N"), help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.write:
+        span_cloud(int(args.write[1]), Path(args.write[0]))
+        return
 
     from sldseg.core.campaign.rail import rail_bases
     from sldseg.core.campaign.stations import CampaignParams, plan_campaign, reachability
@@ -59,10 +98,11 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "girder_span_dense.ply"
         t = time.perf_counter()
-        span_cloud(args.points, path)
+        subprocess.run([sys.executable, __file__, "--write", str(path), str(args.points)], check=True)
         print(f"wrote a {args.points:,}-point girder_span cloud ({path.stat().st_size / 1e6:.0f} MB) "
               f"in {time.perf_counter() - t:.1f} s (not counted below)")
         base_mb = peak_mb(resource.RUSAGE_SELF)
+        footprint = FootprintPeak().__enter__()
         t0 = time.perf_counter()
         cloud = load_cloud(path)
         t1 = time.perf_counter()
@@ -75,12 +115,16 @@ def main() -> None:
     campaign = plan_campaign(cloud, slds, robot, bases, along, campaign=CampaignParams(spacing=args.spacing),
                              environment=env, workers=2)
     t4 = time.perf_counter()
+    footprint.__exit__()
     print(f"end to end, {len(cloud.points):,} points, {len(slds):,} SLDs, {len(bases)} candidates "
           f"{args.spacing} m apart: load {t1 - t0:.1f} s, SLDs {t2 - t1:.1f} s, collision model {t3 - t2:.1f} s, "
           f"campaign (2 workers) {t4 - t3:.1f} s; total {t4 - t0:.1f} s")
     print(f"  {len(campaign.stations)} stations, coverage {campaign.n_covered} / {campaign.n_coverable}; "
           f"peak memory: this process {peak_mb(resource.RUSAGE_SELF):.0f} MB (before loading {base_mb:.0f} MB), "
-          f"largest worker {peak_mb(resource.RUSAGE_CHILDREN):.0f} MB")
+          f"largest child {peak_mb(resource.RUSAGE_CHILDREN):.0f} MB (the cloud writer included); "
+          f"highest sum over this process and its workers {footprint.peak:.0f} MB")
+    if args.end_to_end_only:
+        return
 
     k = min(args.candidates, len(bases))
     mid = len(bases) // 2 - k // 2

@@ -22,6 +22,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import Protocol
 
 import numpy as np
 
@@ -76,6 +77,8 @@ class Result:
     coverage: CoverageReport | None = None
     """Blast coverage of the default plan, when the routing solver's plans were asked for, over
     the cloud's points ``thinned(n, COVERAGE_POINTS)`` (all of them up to a million)."""
+    only_key: object = None
+    """The ``key`` of the `SLDFilter` that chose the SLDs, None if they are all of the cloud's."""
 
     @property
     def n_segments(self) -> int:
@@ -84,6 +87,16 @@ class Result:
     @property
     def n_isolated(self) -> int:
         return int(np.count_nonzero(self.labels == -1))
+
+
+class SLDFilter(Protocol):
+    """Which of a cloud's SLDs a pipeline poses and plans (a campaign station's share)."""
+
+    key: object
+    """Hashable; the same key means the same choice."""
+
+    def ids(self, slds: SLDs) -> np.ndarray:
+        """(k,) ascending ids of the chosen SLDs."""
 
 
 class Pipeline:
@@ -112,6 +125,8 @@ class Pipeline:
             raise ValueError(f"pose_workers must be a positive integer, got {pose_workers!r}")
         self.pose_workers = pose_workers
         self._pose_pool: PosePool | None = None
+        self.only: SLDFilter | None = None
+        """The SLDs posed and planned, None: every one."""
         self._slds: tuple[tuple, SLDs] | None = None
         self._poses: tuple[tuple, SLDs, Poses] | None = None
         self._criteria: tuple[tuple, PairCriteria] | None = None
@@ -139,7 +154,7 @@ class Pipeline:
         base with this pipeline's task and solver, as the SLD and pose stages' results (a campaign
         poses each station's share of a span before planning it)."""
         self._slds = (sld_key(params), slds)
-        self._poses = ((sld_key(params), self.robot.T_world_base.tobytes(), self.task, self.solver), slds, poses)
+        self._poses = (self._poses_key(sld_key(params)), slds, poses)
 
     def reuse_slds(self, params: Params, slds: SLDs) -> None:
         """Take ``slds``, made by ``generate_slds`` from this cloud with ``params``, as the SLD
@@ -152,6 +167,15 @@ class Pipeline:
 
     def set_task(self, task: TaskParams) -> None:
         self.task = task
+
+    def set_only(self, only: SLDFilter | None) -> None:
+        """Pose and plan only the SLDs ``only`` chooses (None: all); poses are recomputed next run
+        unless the choice is the same (equal ``key``)."""
+        self.only = only
+
+    def _poses_key(self, slds_key: tuple) -> tuple:
+        only = None if self.only is None else self.only.key
+        return slds_key, self.robot.T_world_base.tobytes(), self.task, self.solver, only
 
     def run(self, params: Params = Params(), progress: Progress | None = None, optimise: bool = True,
             cancelled: Callable[[], bool] | None = None) -> Result:
@@ -174,11 +198,13 @@ class Pipeline:
                                                   progress=lambda f: report("slds", f)))
             seconds["slds"] = time.perf_counter() - t
 
-        poses_key = (slds_key, self.robot.T_world_base.tobytes(), self.task, self.solver)
+        poses_key = self._poses_key(slds_key)
         if self._poses is None or self._poses[0] != poses_key:
             report("poses", 0.0)
             t = time.perf_counter()
             slds = self._slds[1]
+            if self.only is not None:
+                slds = slds.take(self.only.ids(slds))
             if self.cloud.normals is None:  # no known side: face the robot
                 slds = facing_base(slds, self.robot.T_world_base[:3, 3])
             if self.environment is None:
@@ -242,7 +268,7 @@ class Pipeline:
             seconds["coverage"] = time.perf_counter() - t
         report("done", 1.0)
         result = Result(params=params, slds=slds, poses=poses, criteria=criteria, edges=(i, j), labels=labels,
-                        plan=plan, seconds=seconds, coverage=coverage)
+                        plan=plan, seconds=seconds, coverage=coverage, only_key=poses_key[-1])
         self._result = (result_key, result)
         return result
 

@@ -12,6 +12,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from sldseg.app.panels.campaign import NO_STATION
 from sldseg.app.server import App, ServerConfig
 from tests.conftest import SCANS
 from tests.test_browser import free_port
@@ -249,6 +250,13 @@ def test_a_campaign_over_the_shown_cloud_draws_its_stations_and_sends_the_robot_
     panel._pick()  # what the dropdown's update does in a browser
     assert app.session.generation > before and app.session.wait_idle(180)
     np.testing.assert_allclose(app.shown.T_world_base, campaign.stations[0].T_world_base)
+    # ... its share alone, and the totals count the replanned station.
+    station = campaign.stations[0]
+    np.testing.assert_array_equal(app.shown.result.slds.centres, campaign.centres[station.ids])
+    assert app.shown.result.plan.optimised and "replanned here: station 1" in panel.summary.content
+    panel.station.value = NO_STATION
+    panel._pick()
+    assert app.session.wait_idle(180) and len(app.shown.result.slds) == len(campaign.centres)
     # A second run while one is going is refused, not queued.
     first = panel.start()
     assert panel.start() is None

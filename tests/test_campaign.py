@@ -218,3 +218,32 @@ def test_a_campaign_at_a_lower_coverage_leaves_out_and_names_what_it_leaves(span
     assert reasons.count("not_chosen") == part.n_coverable - part.n_covered
     with pytest.raises(ValueError, match="coverage"):
         CampaignParams(coverage=0.0)
+
+
+def test_a_station_replanned_alone_plans_its_share_and_nothing_else(span):
+    cloud, slds, robot, env, bases, along, campaign = span
+    shares = [campaign.share(k).ids(slds) for k in range(len(campaign.stations))]
+    for k, s in enumerate(campaign.stations):
+        np.testing.assert_array_equal(shares[k], s.ids)  # at the campaign's μ, exactly its share
+    # At another μ the shares still split the SLDs the stations cover, each into one station.
+    other = generate_slds(cloud.points, cloud.normals, Params(radius=0.045))
+    split = np.concatenate([campaign.share(k).ids(other) for k in range(len(campaign.stations))])
+    assert len(split) == len(np.unique(split)) and len(split) > 0.9 * len(other)
+
+    from sldseg.core.pipeline import Pipeline
+
+    k = len(campaign.stations) // 2
+    station = campaign.stations[k]
+    original = robot.T_world_base.copy()
+    try:
+        robot.T_world_base = station.T_world_base
+        pipeline = Pipeline(cloud, robot, environment=env)
+        pipeline.set_only(campaign.share(k))
+        result = pipeline.run(PARAMS, optimise=False)
+        np.testing.assert_array_equal(result.slds.centres, slds.centres[station.ids])
+        assert result.only_key == campaign.share(k).key
+        assert result.poses.ok.mean() > 0.95  # posed alone, not seeded by the span's other SLDs
+        pipeline.set_only(None)
+        assert len(pipeline.run(PARAMS, optimise=False).slds) == len(slds)
+    finally:
+        robot.T_world_base = original

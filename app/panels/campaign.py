@@ -12,7 +12,7 @@ import viser
 
 from sldseg.app import visuals
 from sldseg.app.robot_scene import wxyz
-from sldseg.app.session import Published, Request
+from sldseg.app.session import EVERY_SLD, Published, Request
 from sldseg.core.campaign.rail import rail_bases
 from sldseg.core.campaign.stations import Campaign, CampaignParams, plan_campaign
 
@@ -25,7 +25,8 @@ NO_STATION = "(none)"
 class CampaignPanel:
     """Plans a campaign over the shown cloud and its SLDs on a thread of its own (the session goes on
     answering sliders), draws the stations as frames on the rail and the SLDs by station, and sends
-    the robot to a picked station, where the ordinary pipeline replans and the sliders tune it."""
+    the robot to a picked station, where the ordinary pipeline replans that station's share alone and
+    the sliders tune it; the totals then count the station as replanned."""
 
     def __init__(self, app: App) -> None:
         self.app = app
@@ -48,6 +49,8 @@ class CampaignPanel:
         self._lock = threading.Lock()
         self.future: Future | None = None
         self.campaign: Campaign | None = None
+        self._replanned: dict[int, tuple[int, float]] = {}
+        """Station index: (SLDs posed, cycle time s) of its latest replan in the app."""
         self._handles: list = []
 
     def start(self) -> Future | None:
@@ -77,8 +80,10 @@ class CampaignPanel:
 
     def _plan(self, shown: Published, robot, env, bases, along, params: CampaignParams) -> Campaign | None:
         def progress(stage: str, fraction: float) -> None:
-            name = "candidates" if stage == "reach" else "stations"
-            self.summary.content = f"Working: **{name}** {100 * fraction:.0f} % ({len(bases)} bases)…"
+            if stage == "reach":
+                self.summary.content = f"Working: **candidate bases** {100 * fraction:.0f} % of {len(bases)}…"
+            else:
+                self.summary.content = f"Working: **station plans** {100 * fraction:.0f} % done…"
 
         r = shown.result
         try:
@@ -90,10 +95,22 @@ class CampaignPanel:
             return None
         finally:
             self.run.disabled = False
-        self.campaign = campaign
+        self.campaign, self._replanned = campaign, {}
         with self.app.draw_lock:
             self._draw(campaign, r.slds.centres)
         return campaign
+
+    def on_published(self, published: Published) -> None:
+        """Count a result that replanned a picked station (its share alone) in the totals."""
+        campaign, key = self.campaign, published.result.only_key
+        if campaign is None or key is None or not published.result.plan.optimised:
+            return
+        for k in range(len(campaign.stations)):
+            if campaign.share(k).key == key:
+                r = published.result
+                self._replanned[k] = (int(r.poses.ok.sum()), r.plan.chosen.cost.cycle_time_s)
+                self.summary.content = self._totals(campaign)
+                return
 
     def _draw(self, campaign: Campaign, centres: np.ndarray) -> None:
         scene, origin = self.app.server.scene, self.app.layers.origin
@@ -107,22 +124,36 @@ class CampaignPanel:
             scene.add_label(f"/campaign/station_{k + 1}/label", f"{k + 1}", position=(0.0, 0.0, 0.3))  # goes with it
         self._handles.append(scene.add_point_cloud("/campaign/slds", visuals.local(centres, origin),
                                                    visuals.label_colors(campaign.station_of), point_size=0.02))
-        n, c = len(campaign.stations), campaign.n_coverable
-        share = campaign.n_covered / c if c else 1.0
-        self.summary.content = "\n".join([
-            f"**{n} stations** from {len(campaign.reach.bases)} candidate bases",
-            f"- coverage {campaign.n_covered:,} of the {c:,} SLDs some base poses ({100 * share:.1f} %)",
-            f"- SLDs no station poses: {int((campaign.station_of < 0).sum()):,}",
-            f"- cycle time {campaign.cycle_time_s / 3600:.2f} h over the stations"])
+        self.summary.content = self._totals(campaign)
         options = tuple(f"{k + 1}: {s.along:.2f} m, {len(s.ids)} SLDs" for k, s in enumerate(campaign.stations))
         self.station.options = (NO_STATION, *options)
         self.station.value = NO_STATION
         self.station.disabled = not options
 
+    def _totals(self, campaign: Campaign) -> str:
+        """Stations, coverage and cycle time, with each station replanned in the app at its latest plan."""
+        posed = [self._replanned.get(k, (int(s.result.poses.ok.sum()), s.result.plan.chosen.cost.cycle_time_s))
+                 for k, s in enumerate(campaign.stations)]
+        covered, seconds = sum(p[0] for p in posed), sum(p[1] for p in posed)
+        n, c = len(campaign.stations), campaign.n_coverable
+        lines = [f"**{n} stations** from {len(campaign.reach.bases)} candidate bases",
+                 f"- coverage {covered:,} of the {c:,} SLDs some base poses ({100 * covered / max(c, 1):.1f} %)",
+                 f"- SLDs no station poses: {int((campaign.station_of < 0).sum()):,}",
+                 f"- cycle time {seconds / 3600:.2f} h over the stations"]
+        if self._replanned:
+            lines.append("- replanned here: " + ", ".join(
+                f"station {k + 1} ({campaign.stations[k].result.plan.chosen.cost.cycle_time_s / 60:.1f} → "
+                f"{t / 60:.1f} min)" for k, (_, t) in sorted(self._replanned.items())))
+        return "\n".join(lines)
+
     def _pick(self) -> None:
         campaign, value = self.campaign, self.station.value
-        if campaign is None or value == NO_STATION:
+        if campaign is None:
             return
-        s = campaign.stations[int(value.split(":")[0]) - 1]
+        if value == NO_STATION:  # every SLD of the cloud again, at the robot's current base
+            self.app.session.submit(Request(only=EVERY_SLD))
+            return
+        k = int(value.split(":")[0]) - 1
+        s = campaign.stations[k]
         self.app.robot.place(s.T_world_base, self.app.layers.show_robot.value)
-        self.app.session.submit(Request(T_world_base=s.T_world_base.copy()))
+        self.app.session.submit(Request(T_world_base=s.T_world_base.copy(), only=campaign.share(k)))

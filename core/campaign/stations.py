@@ -11,8 +11,9 @@ the poses that station found. Candidates are tried in worker processes when aske
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -101,6 +102,8 @@ class Campaign:
     reach: Reachability
     station_of: np.ndarray
     """(m,) index into `stations` of each SLD, -1 where no chosen station poses it."""
+    centres: np.ndarray
+    """(m, 3) the span's SLD centres (m)."""
 
     @property
     def n_coverable(self) -> int:
@@ -123,6 +126,34 @@ class Campaign:
     def cycle_time_s(self) -> float:
         """Summed cycle time of the stations' exported plans (moves between stations not included)."""
         return float(sum(s.result.plan.chosen.cost.cycle_time_s for s in self.stations))
+
+    def share(self, k: int) -> StationShare:
+        """Station k's share, to replan it alone (`Pipeline.set_only`) at any μ."""
+        return StationShare(self.centres, self.station_of, k)
+
+
+@dataclass(frozen=True, eq=False)
+class StationShare:
+    """The SLDs of one station, at any μ: those whose nearest SLD of the campaign is one of the
+    station's. At the campaign's own SLDs that is exactly the station's share."""
+
+    centres: np.ndarray
+    """(m, 3) centres of the campaign's SLDs (m)."""
+    station_of: np.ndarray
+    """(m,) station index of each, -1 for none."""
+    station: int
+    key: tuple = field(init=False)
+
+    def __post_init__(self) -> None:
+        digest = hashlib.sha256(self.centres.tobytes() + self.station_of.tobytes()).hexdigest()
+        object.__setattr__(self, "key", ("station", self.station, digest))
+
+    def ids(self, slds: SLDs) -> np.ndarray:
+        """(k,) ascending ids of the station's SLDs among ``slds``."""
+        if len(slds) == 0 or len(self.centres) == 0:
+            return np.zeros(0, dtype=np.int64)
+        nearest = cKDTree(self.centres).query(slds.centres)[1]
+        return np.flatnonzero(self.station_of[nearest] == self.station)
 
 
 def reachability(centres: np.ndarray, normals: np.ndarray, robot: Robot, env: Environment, bases: np.ndarray,
@@ -232,4 +263,4 @@ def plan_campaign(cloud: Cloud, slds: SLDs, robot: Robot, bases: np.ndarray, alo
     finally:
         robot.T_world_base = original
     report("stations", 1.0)
-    return Campaign(tuple(stations), reach, station)
+    return Campaign(tuple(stations), reach, station, slds.centres)
