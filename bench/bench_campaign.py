@@ -112,13 +112,19 @@ def main() -> None:
     t3 = time.perf_counter()
     robot = Robot.default()
     bases, along = rail_bases(*rail, args.spacing, slds.centres.mean(axis=0))
+    stage_start: dict[str, float] = {}
+
+    def progress(stage: str, fraction: float) -> None:
+        stage_start.setdefault(stage, time.perf_counter())
+
     campaign = plan_campaign(cloud, slds, robot, bases, along, campaign=CampaignParams(spacing=args.spacing),
-                             environment=env, workers=2)
+                             environment=env, workers=2, progress=progress)
     t4 = time.perf_counter()
     footprint.__exit__()
     print(f"end to end, {len(cloud.points):,} points, {len(slds):,} SLDs, {len(bases)} candidates "
           f"{args.spacing} m apart: load {t1 - t0:.1f} s, SLDs {t2 - t1:.1f} s, collision model {t3 - t2:.1f} s, "
-          f"campaign (2 workers) {t4 - t3:.1f} s; total {t4 - t0:.1f} s")
+          f"campaign (2 workers) {t4 - t3:.1f} s (candidates {stage_start['stations'] - t3:.1f} s, "
+          f"station plans {t4 - stage_start['stations']:.1f} s); total {t4 - t0:.1f} s")
     print(f"  {len(campaign.stations)} stations, coverage {campaign.n_covered} / {campaign.n_coverable}; "
           f"peak memory: this process {peak_mb(resource.RUSAGE_SELF):.0f} MB (before loading {base_mb:.0f} MB), "
           f"largest child {peak_mb(resource.RUSAGE_CHILDREN):.0f} MB (the cloud writer included); "

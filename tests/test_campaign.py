@@ -247,3 +247,21 @@ def test_a_station_replanned_alone_plans_its_share_and_nothing_else(span):
         assert len(pipeline.run(PARAMS, optimise=False).slds) == len(slds)
     finally:
         robot.T_world_base = original
+
+
+def test_stations_planned_on_two_threads_are_the_same(span):
+    from sldseg.core.campaign.stations import _plan_stations
+    from sldseg.core.plans.plan import PlanParams
+    from sldseg.core.robot.poses import SolverParams
+
+    cloud, slds, robot, env, bases, along, campaign = span
+    chosen = np.array([s.candidate for s in campaign.stations])
+    fractions: list[float] = []
+    two = _plan_stations(cloud, slds, robot, env, bases, along, campaign.reach, chosen, campaign.station_of, PARAMS,
+                         TaskParams(), SolverParams(), PlanParams(), False, 2, fractions.append)
+    assert fractions[0] == 0.0 and fractions[-1] == 1.0 and len(fractions) == len(chosen) + 1
+    for a, b in zip(two, campaign.stations):
+        np.testing.assert_array_equal(a.ids, b.ids)
+        np.testing.assert_array_equal(a.result.labels, b.result.labels)
+        np.testing.assert_array_equal(a.result.plan.chosen.order, b.result.plan.chosen.order)
+        assert a.result.plan.chosen.cost.cycle_time_s == b.result.plan.chosen.cost.cycle_time_s

@@ -6,13 +6,17 @@ candidates that pose every SLD any candidate poses are found as a set cover (`co
 each SLD then goes to the chosen station that poses it and most of its neighbours (nearest base on
 ties), so segments stay whole; each station's share is segmented and planned by the pipeline with
 the poses that station found. Candidates are tried in worker processes when asked for
-(`PosePool.select_at`), with the same answer for any number of them.
+(`PosePool.select_at`), and stations planned on as many threads, with the same answer for any
+number of them.
 """
 
 from __future__ import annotations
 
 import hashlib
+import pickle
+import threading
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -238,8 +242,9 @@ def plan_campaign(cloud: Cloud, slds: SLDs, robot: Robot, bases: np.ndarray, alo
                   progress: Callable[[str, float], None] | None = None) -> Campaign:
     """Stations along a rail for the SLDs of `cloud` (made with `params`), bases (k, 4, 4) at
     distances `along` (k,) m, and a plan for each; see the module docstring. Candidates are tried in
-    `workers` local processes or on the Dask scheduler at `cluster`. progress(stage, fraction)
-    reports "reach", then "stations"."""
+    `workers` local processes or on the Dask scheduler at `cluster`; stations are planned on
+    `workers` threads (one when `CampaignParams.optimise`), with the same plans for any number.
+    progress(stage, fraction) reports "reach", then "stations"."""
     report = progress or (lambda stage, fraction: None)
     env = environment or Environment(cloud.points, solver.octree_resolution)
     reach = reachability(slds.centres, slds.normals, robot, env, bases, task, solver, workers,
@@ -247,20 +252,39 @@ def plan_campaign(cloud: Cloud, slds: SLDs, robot: Robot, bases: np.ndarray, alo
     chosen = minimum_cover(reach.posable, campaign.coverage, campaign.cover_time_limit)
     chosen = chosen[np.argsort(along[chosen], kind="stable")]
     station = assign(reach.posable[chosen], slds.centres, bases[chosen], campaign.neighbour_radius)
-    original = robot.T_world_base.copy()
-    stations = []
-    try:
-        for s, b in enumerate(chosen):
-            report("stations", s / max(len(chosen), 1))
-            ids = np.flatnonzero(station == s)
-            at = np.searchsorted(reach.tried[b], ids)  # every id was tried (and posed) at b
-            robot.T_world_base = bases[b]
-            pipeline = Pipeline(cloud, robot, task, solver, plan_params, environment=env)
-            share = slds.take(ids)
-            pipeline.reuse_poses(params, share, reach.poses[b].take(at))
-            result = pipeline.run(params, optimise=campaign.optimise)
-            stations.append(Station(int(b), bases[b].copy(), float(along[b]), ids, share, result))
-    finally:
-        robot.T_world_base = original
-    report("stations", 1.0)
+    # The routing solver's plans are planned one station at a time: with 2 threads they took 0.85x
+    # the time of one (the solver holds the GIL and gets a fixed wall time); the quick plans 1.57x.
+    threads = 1 if campaign.optimise else max(workers, 1)
+    stations = _plan_stations(cloud, slds, robot, env, bases, along, reach, chosen, station, params, task, solver,
+                              plan_params, campaign.optimise, threads, lambda f: report("stations", f))
     return Campaign(tuple(stations), reach, station, slds.centres)
+
+
+def _plan_stations(cloud: Cloud, slds: SLDs, robot: Robot, env: Environment, bases: np.ndarray, along: np.ndarray,
+                   reach: Reachability, chosen: np.ndarray, station: np.ndarray, params: Params, task: TaskParams,
+                   solver: SolverParams, plan_params: PlanParams, optimise: bool, threads: int,
+                   progress: Callable[[float], None]) -> list[Station]:
+    """Each chosen candidate's share (station == its index in chosen) segmented and planned with the
+    poses found for it, on ``threads`` threads, each with its own copy of the robot; in rail order."""
+    local = threading.local()
+
+    def plan(s: int) -> Station:
+        if not hasattr(local, "robot"):
+            local.robot = pickle.loads(pickle.dumps(robot))
+        b = chosen[s]
+        ids = np.flatnonzero(station == s)
+        at = np.searchsorted(reach.tried[b], ids)  # every id was tried (and posed) at b
+        local.robot.T_world_base = bases[b]
+        pipeline = Pipeline(cloud, local.robot, task, solver, plan_params, environment=env)
+        share = slds.take(ids)
+        pipeline.reuse_poses(params, share, reach.poses[b].take(at))
+        result = pipeline.run(params, optimise=optimise)
+        return Station(int(b), bases[b].copy(), float(along[b]), ids, share, result)
+
+    progress(0.0)
+    with ThreadPoolExecutor(threads, thread_name_prefix="sldseg-station") as pool:
+        futures = [pool.submit(plan, s) for s in range(len(chosen))]
+        for k, f in enumerate(as_completed(futures)):
+            f.result()
+            progress((k + 1) / len(futures))
+    return [f.result() for f in futures]
