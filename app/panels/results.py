@@ -1,4 +1,5 @@
-"""The Metrics, Graph images and Export panels: the paper's Tables 2 and 3, figures 8 and 9, the plan file."""
+"""The Metrics, Compare, Graph images and Export panels: the paper's Tables 2 and 3, a pinned result
+beside the shown one, figures 8 and 9, the plan file."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import numpy as np
 import viser
 
 from sldseg.app import visuals
+from sldseg.app.panels.compare import ComparePanel
 from sldseg.app.session import Published
 from sldseg.core.pipeline import robot_description
 from sldseg.core.plans.export import PlanContext, load_plan, plan_document, plan_metrics, write_plan
@@ -36,6 +38,7 @@ class ResultsPanel:
         gui = app.server.gui
         with gui.add_folder("Metrics"):
             self.metrics = gui.add_markdown("")
+        self.compare = ComparePanel(app)
         with gui.add_folder("Blast coverage", expand_by_default=False):
             self.coverage = gui.add_markdown("")
         with gui.add_folder("Graph images", expand_by_default=False):
@@ -57,6 +60,7 @@ class ResultsPanel:
                                  else "Blast coverage follows with the optimised plans…")
         for name, image in visuals.graph_images(r.criteria, r.params, r.labels).items():
             self.graph_images[name].image = image
+        self.compare.show(published)
 
     def show_review(self, document: dict) -> None:
         """A reopened plan's own figures; it holds no graphs, so their images are cleared."""
