@@ -353,3 +353,25 @@ def test_scan_cli_scans_the_span_along_its_rail(tmp_path, capsys, monkeypatch):
     assert cloud.points[:, 0].min() < -1.9 and cloud.points[:, 0].max() > 1.9  # the whole span
     labels = read_ply_labels(out)
     assert labels["maintain"].mean() > 0.4 and (np.array(PARTS)[labels["part"]] == "rib").any()
+
+
+def test_a_campaign_over_the_scanned_span_covers_it_with_each_sld_in_one_plan(span_clean):
+    """The issue's check on girder_span (the 4 m span here): stations from candidates every 1 m on
+    the scene's rail pose at least 99 % of the SLDs any candidate can pose, each in exactly one plan."""
+    from sldseg.core.campaign.rail import rail_bases
+    from sldseg.core.campaign.stations import plan_campaign
+    from sldseg.core.clouds.cloud import Cloud
+    from sldseg.core.params import Params
+
+    scanned = span_clean
+    cloud = Cloud(points=scanned.points, normals=scanned.normals, path=Path("span.ply"), source_format="ply")
+    params = Params(radius=0.06)
+    slds = generate_slds(cloud.points, cloud.normals, params)
+    half = SHORT.length / 2
+    bases, along = rail_bases(np.array([-half, 0.0, 0.0]), np.array([half, 0.0, 0.0]), 1.0, slds.centres.mean(axis=0))
+    campaign = plan_campaign(cloud, slds, Robot.default(), bases, along, params, workers=2)
+    assert len(slds) > 1000 and campaign.n_coverable > 0.9 * len(slds)
+    assert campaign.n_covered >= 0.99 * campaign.n_coverable
+    planned = np.concatenate([s.ids[s.result.poses.ok] for s in campaign.stations])
+    assert len(planned) == len(np.unique(planned)) == campaign.n_covered
+    assert all(s.result.poses.ok.any() for s in campaign.stations)
