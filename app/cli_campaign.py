@@ -1,4 +1,5 @@
-"""The ``sldseg campaign`` subcommand: robot stations along a rail over a whole span, a plan each."""
+"""The ``sldseg campaign`` subcommand: robot stations along a rail (or on a ground rectangle) over a
+whole span, a plan each."""
 
 from __future__ import annotations
 
@@ -29,12 +30,17 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     add_robot_arguments(p)
     add_task_arguments(p)
     add_workers_argument(p)
-    p.add_argument("--rail", type=float, nargs=6, required=True, metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"),
-                   help="the rail the robot base travels on, from (X0, Y0, Z0) to (X1, Y1, Z1), cloud frame (m)")
+    site = p.add_mutually_exclusive_group(required=True)
+    site.add_argument("--rail", type=float, nargs=6, metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"),
+                      help="the rail the robot base travels on, from (X0, Y0, Z0) to (X1, Y1, Z1), cloud frame (m)")
+    site.add_argument("--ground", type=float, nargs=5, metavar=("X0", "Y0", "X1", "Y1", "Z"),
+                      help="instead of a rail, the ground rectangle with corners (X0, Y0) and (X1, Y1) at height Z "
+                           "the robot base may stand on, cloud frame (m): candidates on a grid over it")
     p.add_argument("--spacing", type=float, default=0.5, metavar="M",
-                   help="candidate bases along the rail at most this far apart (default 0.5 m)")
+                   help="candidate bases along the rail (or the ground grid) at most this far apart (default 0.5 m)")
     p.add_argument("--yaw", type=float, default=None, metavar="DEG",
-                   help="base yaw about z (default: square to the rail, facing the SLDs)")
+                   help="base yaw about z (default: square to the rail, facing the SLDs; on the ground, facing "
+                        "the SLDs within 1.5 m)")
     p.add_argument("--coverage", type=float, default=1.0, metavar="SHARE",
                    help="share of the SLDs some candidate can pose that the stations must pose (default 1: all; "
                         "0.99 often needs far fewer stations)")
@@ -53,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from sldseg.core.campaign.export import write_campaign
-    from sldseg.core.campaign.rail import rail_bases
+    from sldseg.core.campaign.rail import ground_bases, ground_site, rail_bases, rail_site
     from sldseg.core.campaign.stations import CampaignParams, plan_campaign
     from sldseg.core.clouds.cloud import load_cloud
     from sldseg.core.clouds.sld import generate_slds
@@ -63,26 +69,34 @@ def run(args: argparse.Namespace) -> int:
     params = params_from_args(args)
     task = task_from_args(args)
     robot = robot_from_args(args)
-    start, end = np.array(args.rail[:3]), np.array(args.rail[3:])
+    yaw = None if args.yaw is None else math.radians(args.yaw)
+    if args.rail is not None:
+        start, end = np.array(args.rail[:3]), np.array(args.rail[3:])
+        site, middle = rail_site(start, end), (start + end) / 2
+    else:
+        corners, z = (np.array(args.ground[:2]), np.array(args.ground[2:4])), args.ground[4]
+        site, middle = ground_site(*corners, z), np.r_[(corners[0] + corners[1]) / 2, z]
     t0 = time.perf_counter()
     cloud = load_cloud(args.cloud, n_min=params.n_min, radius=params.radius, scale=args.scale)
     slds = generate_slds(cloud.points, cloud.normals, params)
-    if cloud.normals is None:  # no known side: face the rail
-        slds = facing_base(slds, (start + end) / 2)
-    bases, along = rail_bases(start, end, args.spacing, slds.centres.mean(axis=0) if len(slds) else end,
-                              None if args.yaw is None else math.radians(args.yaw))
+    if cloud.normals is None:  # no known side: face the rail or the ground
+        slds = facing_base(slds, middle)
+    if args.rail is not None:
+        bases, along = rail_bases(start, end, args.spacing, slds.centres.mean(axis=0) if len(slds) else end, yaw)
+    else:
+        bases, along = ground_bases(*corners, z, args.spacing, slds.centres, yaw)
     t1 = time.perf_counter()
     campaign = plan_campaign(cloud, slds, robot, bases, along, params, task,
                              campaign=CampaignParams(spacing=args.spacing, coverage=args.coverage,
                                                      optimise=args.optimise),
                              workers=args.workers, cluster=args.cluster, progress=_progress)
     t2 = time.perf_counter()
-    path = write_campaign(campaign, robot, (start, end), args.out, len(cloud.points), params, task,
+    path = write_campaign(campaign, robot, site, args.out, len(cloud.points), params, task,
                           cloud_name=args.cloud.name, cloud_sha256=PlanContext.cloud_digest(args.cloud))
     m = len(slds)
     print(f"cloud             {args.cloud} ({len(cloud.points)} points), {m} SLDs")
     per_base = campaign.reach.posable.sum(axis=1)
-    print(f"rail              {len(bases)} candidate bases over {along[-1]:.2f} m, posing "
+    print(f"candidates        {len(bases)} bases over {along[-1]:.2f} m of {next(iter(site))}, posing "
           f"{int(per_base.min())} to {int(per_base.max())} SLDs each")
     print(f"stations          {len(campaign.stations)}")
     for k, s in enumerate(campaign.stations):

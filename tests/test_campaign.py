@@ -17,7 +17,7 @@ import pytest
 
 from sldseg.core.campaign.cover import minimum_cover
 from sldseg.core.campaign.export import CAMPAIGN_FILE, write_campaign
-from sldseg.core.campaign.rail import RailError, rail_bases
+from sldseg.core.campaign.rail import RailError, ground_bases, rail_bases, rail_site
 from sldseg.core.campaign.stations import plan_campaign, reachability
 from sldseg.core.clouds.cloud import Cloud
 from sldseg.core.clouds.sld import generate_slds
@@ -140,7 +140,8 @@ def test_reachability_is_the_same_with_two_workers(span):
 
 def test_campaign_files_hold_every_station_plan(span, tmp_path):
     cloud, slds, robot, env, bases, along, campaign = span
-    path = write_campaign(campaign, robot, RAIL, tmp_path, len(cloud.points), PARAMS, TaskParams(), "span.ply")
+    path = write_campaign(campaign, robot, rail_site(*RAIL), tmp_path, len(cloud.points), PARAMS, TaskParams(),
+                          "span.ply")
     doc = json.loads(path.read_text())
     assert path.name == CAMPAIGN_FILE and doc["totals"]["stations"] == len(campaign.stations)
     assert doc["coverage"]["covered"] == doc["coverage"]["coverable"] == campaign.n_coverable
@@ -152,6 +153,27 @@ def test_campaign_files_hold_every_station_plan(span, tmp_path):
         ids += s["sld_ids"]
     assert sorted(ids + doc["unposed"]["sld_ids"]) == list(range(len(slds)))
     assert len(doc["unposed"]["sld_ids"]) == len(doc["unposed"]["reasons"])
+
+
+def test_ground_bases_cover_the_rectangle_in_rows_and_face_the_nearby_slds():
+    centres = np.c_[np.linspace(0.0, 3.0, 50), np.full(50, 1.05), np.full(50, 0.7)]  # a web along x at y = 1.05
+    bases, along = ground_bases(np.array([3.0, 0.4]), np.array([0.0, -0.2]), 0.1, 0.5, centres)
+    xy = bases[:, :2, 3]
+    assert len(bases) == 7 * 3 and np.allclose(bases[:, 2, 3], 0.1)
+    assert xy[:, 0].min() == 0.0 and xy[:, 0].max() == 3.0 and xy[:, 1].min() == -0.2 and xy[:, 1].max() == 0.4
+    assert np.all(np.diff(np.unique(xy[:, 0])) <= 0.5 + 1e-12) and np.all(np.diff(np.unique(xy[:, 1])) <= 0.5)
+    # Rows along x in turn, alternating, so the path never jumps back: each step is one grid step.
+    steps = np.linalg.norm(np.diff(xy, axis=0), axis=1)
+    np.testing.assert_allclose(along, np.r_[0.0, np.cumsum(steps)])
+    assert steps.max() <= 0.5 + 1e-12
+    # Facing the web (+y) from below it, upright.
+    np.testing.assert_allclose(bases[:, :3, 2], np.tile([0.0, 0.0, 1.0], (len(bases), 1)), atol=1e-12)
+    heading = bases[:, :2, 0]
+    assert np.all(heading[:, 1] > 0.5)
+    fixed, _ = ground_bases(np.array([0.0, 0.0]), np.array([1.0, 1.0]), 0.0, 0.5, centres, yaw=math.pi)
+    np.testing.assert_allclose(fixed[:, :2, 0], np.tile([-1.0, 0.0], (len(fixed), 1)), atol=1e-12)
+    with pytest.raises(RailError):
+        ground_bases(np.array([0.0, 0.0]), np.array([1.0, 1.0]), 0.0, -1.0, centres)
 
 
 def test_cli_writes_a_campaign(tmp_path):
@@ -166,6 +188,16 @@ def test_cli_writes_a_campaign(tmp_path):
     doc = json.loads((out / CAMPAIGN_FILE).read_text())
     assert doc["totals"]["stations"] >= 1 and doc["coverage"]["share"] == 1.0
     assert all((out / s["folder"] / "plan.json").is_file() for s in doc["stations"])
+    assert doc["rail"] == {"start": [0.0, 0.0, 0.0], "end": [2.0, 0.0, 0.0]}
+    # A ground rectangle in front of the web instead of the rail.
+    ground = tmp_path / "ground"
+    assert main(["campaign", str(path), "--radius", "0.06", "--ground", "0", "-0.2", "2", "0.2", "0",
+                 "--spacing", "1.0", "--workers", "1", "--out", str(ground)]) == 0
+    doc = json.loads((ground / CAMPAIGN_FILE).read_text())
+    assert doc["ground"] == {"corners": [[0.0, -0.2], [2.0, 0.2]], "z": 0.0} and "rail" not in doc
+    assert doc["n_candidates"] == 6 and doc["coverage"]["share"] == 1.0 and doc["totals"]["stations"] >= 1
+    bases = np.array([s["T_world_base"] for s in doc["stations"]])
+    assert np.all(bases[:, 1, 0] > 0.5)  # facing the web
 
 
 def test_reachability_on_a_local_dask_cluster_is_the_same(span):

@@ -24,11 +24,12 @@ def station_folder(k: int) -> str:
     return f"station_{k + 1:03d}"
 
 
-def write_campaign(campaign: Campaign, robot: Robot, rail: tuple[np.ndarray, np.ndarray], out_dir: str | os.PathLike,
+def write_campaign(campaign: Campaign, robot: Robot, site: dict, out_dir: str | os.PathLike,
                    n_points: int, params, task, cloud_name: str = "", cloud_sha256: str = "") -> Path:
     """Write each station's plan (plan.json, waypoints.csv) in its own folder and then campaign.json
-    (version, rail, candidates, stations with bases, SLD ids and plan metrics, coverage, totals, the SLDs
-    no station can pose and why); returns campaign.json's path. The robot is left at its base."""
+    (version, the site: `rail.rail_site` or `rail.ground_site`, candidates, stations with bases, SLD ids
+    and plan metrics, coverage, totals, the SLDs no station can pose and why); returns campaign.json's
+    path. The robot is left at its base."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     original = robot.T_world_base.copy()
@@ -55,7 +56,7 @@ def write_campaign(campaign: Campaign, robot: Robot, rail: tuple[np.ndarray, np.
     document = {
         "version": CAMPAIGN_VERSION,
         "cloud": {"name": cloud_name, "sha256": cloud_sha256, "n_points": n_points},
-        "rail": {"start": np.asarray(rail[0]).tolist(), "end": np.asarray(rail[1]).tolist()},
+        **site,
         "n_candidates": len(reach.bases),
         "candidates_posing": reach.posable.sum(axis=1).tolist(),
         "stations": stations,

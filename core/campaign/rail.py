@@ -1,4 +1,8 @@
-"""Candidate robot bases along a rail."""
+"""Candidate robot bases: along a rail, or on a grid over a ground rectangle.
+
+Each comes with its distance along the path the robot travels between them (the rail, or the
+grid's rows in turn, alternating direction), by which stations are ordered.
+"""
 
 from __future__ import annotations
 
@@ -41,3 +45,52 @@ def rail_bases(start: np.ndarray, end: np.ndarray, spacing: float, towards: np.n
     unit = (end - start) / length if length > 0 else np.zeros(3)
     bases = np.stack([base_pose(*(start + a * unit), yaw) for a in along])
     return bases, along
+
+
+def ground_bases(corner0: np.ndarray, corner1: np.ndarray, z: float, spacing: float, centres: np.ndarray,
+                 yaw: float | None = None, face_radius: float = 1.5) -> tuple[np.ndarray, np.ndarray]:
+    """Upright bases T_world_base (k, 4, 4) on a grid at most `spacing` (m) apart over the ground
+    rectangle with opposite corners `corner0` and `corner1` (2,) (x, y) m at height `z` (m), edges
+    included, and each base's distance (k,) m along the path through them: rows along x, one after
+    another in y, alternating direction.
+
+    Each base faces, in the ground plane, the centroid of the SLD `centres` (m, 3) within
+    `face_radius` (m) of it in the ground plane (of all of them where none are), unless `yaw`
+    (rad, about world z) is given.
+    """
+    c0, c1 = np.asarray(corner0, dtype=np.float64), np.asarray(corner1, dtype=np.float64)
+    if c0.shape != (2,) or c1.shape != (2,) or not (np.isfinite(c0).all() and np.isfinite(c1).all()
+                                                     and math.isfinite(z)):
+        raise RailError(f"ground corners must be finite (x, y) pairs and z finite, got {c0!r}, {c1!r}, {z!r}")
+    if not (math.isfinite(spacing) and spacing > 0):
+        raise RailError(f"base spacing must be a positive number of metres, got {spacing!r}")
+    centres = np.asarray(centres, dtype=np.float64).reshape(-1, 3)
+    if yaw is None and len(centres) == 0:
+        raise RailError("no SLDs to face: give a yaw")
+    lo, hi = np.minimum(c0, c1), np.maximum(c0, c1)
+    axes = [np.linspace(lo[a], hi[a], max(2, math.ceil((hi[a] - lo[a]) / spacing) + 1)) if hi[a] > lo[a]
+            else lo[a:a + 1] for a in (0, 1)]
+    rows = [axes[0] if r % 2 == 0 else axes[0][::-1] for r in range(len(axes[1]))]
+    xy = np.concatenate([np.c_[row, np.full(len(row), y)] for row, y in zip(rows, axes[1])])
+    along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
+    bases = []
+    for p in xy:
+        if yaw is None:
+            near = centres[np.linalg.norm(centres[:, :2] - p, axis=1) <= face_radius]
+            target = (near if len(near) else centres)[:, :2].mean(axis=0)
+            heading = math.atan2(target[1] - p[1], target[0] - p[0])
+        else:
+            heading = yaw
+        bases.append(base_pose(p[0], p[1], z, heading))
+    return np.stack(bases), along
+
+
+def rail_site(start: np.ndarray, end: np.ndarray) -> dict:
+    """The rail as campaign.json records it."""
+    return {"rail": {"start": np.asarray(start, dtype=float).tolist(), "end": np.asarray(end, dtype=float).tolist()}}
+
+
+def ground_site(corner0: np.ndarray, corner1: np.ndarray, z: float) -> dict:
+    """The ground rectangle as campaign.json records it."""
+    corners = [np.asarray(c, dtype=float).tolist() for c in (corner0, corner1)]
+    return {"ground": {"corners": corners, "z": float(z)}}
