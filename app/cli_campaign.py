@@ -45,8 +45,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="share of the SLDs some candidate can pose that the stations must pose (default 1: all; "
                         "0.99 often needs far fewer stations)")
     p.add_argument("--cluster", default=None, metavar="ADDRESS",
-                   help="try the candidate bases on the Dask scheduler at ADDRESS (e.g. tcp://10.0.0.5:8786) "
-                        "instead of local processes; start its workers with --nthreads 1")
+                   help="try the candidate bases and plan the stations on the Dask scheduler at ADDRESS (e.g. "
+                        "tcp://10.0.0.5:8786) instead of local processes; start its workers with --nthreads 1")
     p.add_argument("--optimise", action="store_true",
                    help="also run the routing solver and the blast coverage for each station (slower)")
     p.add_argument("--out", type=Path, required=True, metavar="DIR",

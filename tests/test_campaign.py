@@ -204,8 +204,24 @@ def test_reachability_on_a_local_dask_cluster_is_the_same(span):
     from distributed import LocalCluster
 
     cloud, slds, robot, env, bases, along, campaign = span
+    from sldseg.core.campaign.stations import _plan_stations
+    from sldseg.core.plans.plan import PlanParams
+    from sldseg.core.robot.poses import SolverParams
+
+    chosen = np.array([s.candidate for s in campaign.stations])
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
         on = reachability(slds.centres, slds.normals, robot, env, bases, cluster=cluster.scheduler_address)
+        # The stations planned there too: the same plans as here.
+        fractions: list[float] = []
+        planned = _plan_stations(cloud, slds, robot, env, bases, along, campaign.reach, chosen, campaign.station_of,
+                                 PARAMS, TaskParams(), SolverParams(), PlanParams(), False, 1, fractions.append,
+                                 cluster=cluster.scheduler_address)
+    assert fractions[-1] == 1.0
+    for a, b in zip(planned, campaign.stations):
+        np.testing.assert_array_equal(a.result.labels, b.result.labels)
+        np.testing.assert_array_equal(a.result.plan.chosen.order, b.result.plan.chosen.order)
+        np.testing.assert_array_equal(a.result.slds.point_labels, b.slds.point_labels)  # put back after transport
+        assert a.result.plan.chosen.cost.cycle_time_s == b.result.plan.chosen.cost.cycle_time_s
     np.testing.assert_array_equal(on.posable, campaign.reach.posable)
     np.testing.assert_array_equal(on.reason, campaign.reach.reason)
     for a, b in zip(on.poses, campaign.reach.poses):

@@ -242,8 +242,8 @@ def plan_campaign(cloud: Cloud, slds: SLDs, robot: Robot, bases: np.ndarray, alo
                   progress: Callable[[str, float], None] | None = None) -> Campaign:
     """Stations along a rail for the SLDs of `cloud` (made with `params`), bases (k, 4, 4) at
     distances `along` (k,) m, and a plan for each; see the module docstring. Candidates are tried in
-    `workers` local processes or on the Dask scheduler at `cluster`; stations are planned on
-    `workers` threads (one when `CampaignParams.optimise`), with the same plans for any number.
+    `workers` local processes or on the Dask scheduler at `cluster`; stations are planned there too,
+    or on `workers` threads (one when `CampaignParams.optimise`), with the same plans either way.
     progress(stage, fraction) reports "reach", then "stations"."""
     report = progress or (lambda stage, fraction: None)
     env = environment or Environment(cloud.points, solver.octree_resolution)
@@ -256,35 +256,43 @@ def plan_campaign(cloud: Cloud, slds: SLDs, robot: Robot, bases: np.ndarray, alo
     # the time of one (the solver holds the GIL and gets a fixed wall time); the quick plans 1.57x.
     threads = 1 if campaign.optimise else max(workers, 1)
     stations = _plan_stations(cloud, slds, robot, env, bases, along, reach, chosen, station, params, task, solver,
-                              plan_params, campaign.optimise, threads, lambda f: report("stations", f))
+                              plan_params, campaign.optimise, threads, lambda f: report("stations", f), cluster)
     return Campaign(tuple(stations), reach, station, slds.centres)
 
 
 def _plan_stations(cloud: Cloud, slds: SLDs, robot: Robot, env: Environment, bases: np.ndarray, along: np.ndarray,
                    reach: Reachability, chosen: np.ndarray, station: np.ndarray, params: Params, task: TaskParams,
                    solver: SolverParams, plan_params: PlanParams, optimise: bool, threads: int,
-                   progress: Callable[[float], None]) -> list[Station]:
+                   progress: Callable[[float], None], cluster: str | None = None) -> list[Station]:
     """Each chosen candidate's share (station == its index in chosen) segmented and planned with the
-    poses found for it, on ``threads`` threads, each with its own copy of the robot; in rail order."""
-    local = threading.local()
-
-    def plan(s: int) -> Station:
-        if not hasattr(local, "robot"):
-            local.robot = pickle.loads(pickle.dumps(robot))
-        b = chosen[s]
-        ids = np.flatnonzero(station == s)
-        at = np.searchsorted(reach.tried[b], ids)  # every id was tried (and posed) at b
-        local.robot.T_world_base = bases[b]
-        pipeline = Pipeline(cloud, local.robot, task, solver, plan_params, environment=env)
-        share = slds.take(ids)
-        pipeline.reuse_poses(params, share, reach.poses[b].take(at))
-        result = pipeline.run(params, optimise=optimise)
-        return Station(int(b), bases[b].copy(), float(along[b]), ids, share, result)
-
+    poses found for it, on ``threads`` threads, each with its own copy of the robot, or on the Dask
+    scheduler at ``cluster``; in rail order."""
+    ids = [np.flatnonzero(station == s) for s in range(len(chosen))]
+    # Every id was tried (and posed) at its station's candidate.
+    jobs = [(bases[b], slds.take(i), reach.poses[b].take(np.searchsorted(reach.tried[b], i)))
+            for b, i in zip(chosen, ids)]
     progress(0.0)
-    with ThreadPoolExecutor(threads, thread_name_prefix="sldseg-station") as pool:
-        futures = [pool.submit(plan, s) for s in range(len(chosen))]
-        for k, f in enumerate(as_completed(futures)):
-            f.result()
-            progress((k + 1) / len(futures))
-    return [f.result() for f in futures]
+    if cluster is not None:
+        from sldseg.core.campaign.cluster import plan_on_cluster
+
+        results = plan_on_cluster(cluster, robot, env, cloud, jobs, params, task, solver, plan_params, optimise,
+                                  progress)
+    else:
+        local = threading.local()
+
+        def plan(T: np.ndarray, share: SLDs, poses: Poses) -> Result:
+            if not hasattr(local, "robot"):
+                local.robot = pickle.loads(pickle.dumps(robot))
+            local.robot.T_world_base = T
+            pipeline = Pipeline(cloud, local.robot, task, solver, plan_params, environment=env)
+            pipeline.reuse_poses(params, share, poses)
+            return pipeline.run(params, optimise=optimise)
+
+        with ThreadPoolExecutor(threads, thread_name_prefix="sldseg-station") as pool:
+            futures = [pool.submit(plan, *job) for job in jobs]
+            for k, f in enumerate(as_completed(futures)):
+                f.result()
+                progress((k + 1) / len(futures))
+        results = [f.result() for f in futures]
+    return [Station(int(b), bases[b].copy(), float(along[b]), i, job[1], r)
+            for b, i, job, r in zip(chosen, ids, jobs, results)]
