@@ -70,6 +70,11 @@ class App:
         self.draw_lock = threading.RLock()
         gui = server.gui
         gui.configure_theme(control_width="large")
+        # A hemisphere light, no environment map and no shadows: in software WebGL (no GPU) viser's
+        # default map and shadows drew the framed beam scan at 0.75 frames/s, this at 41.5.
+        server.scene.configure_environment_map(None)
+        server.scene.configure_default_lights(enabled=True, cast_shadow=False)
+        server.scene.add_light_hemisphere("/light", intensity=1.5)
         self.status = gui.add_markdown("Starting…")
         self.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
         # Before the panels, which register their upload buttons with it.

@@ -19,6 +19,8 @@ have_lib 'libX11.so.6' || apt_packages+=(libx11-6)
 have_lib 'libgomp.so.1' || apt_packages+=(libgomp1)
 # The browser tests drive Debian's headless Chromium (never a downloaded browser).
 [ "$want_test" -eq 1 ] && [ ! -x /usr/bin/chromium ] && apt_packages+=(chromium)
+# ... with a colour emoji font, so the legends' swatches show in screenshots.
+[ "$want_test" -eq 1 ] && [ ! -f /usr/share/fonts/truetype/noto/NotoColorEmoji.ttf ] && apt_packages+=(fonts-noto-color-emoji)
 if [ "${#apt_packages[@]}" -gt 0 ]; then
     if [ "$(id -u)" -eq 0 ] && command -v apt-get >/dev/null; then
         echo "setup: installing system packages: ${apt_packages[*]}"

@@ -152,31 +152,72 @@ def test_pose_status_colours_legend_and_summary_count_every_status():
     assert visuals.failure_summary(status[:5]) == ""
 
 
-def test_the_frame_top_and_side_views_look_at_the_cloud_from_where_they_say():
+def test_the_frame_top_and_side_views_fit_the_discs_from_where_they_say():
     from types import SimpleNamespace
 
-    from sldseg.app.panels.layers import view_from
+    from sldseg.app.panels.layers import FILL, PANEL_SHARE, Framing, heading, screen, turned, view_from
     from sldseg.core.robot.model import base_pose
 
     rng = np.random.default_rng(0)
     points = rng.uniform([2.0, -1.0, 1.0], [4.0, 1.0, 2.0], (500, 3))
     base = base_pose(0.0, 0.0, 0.0)  # the robot on the -x side of the cloud
-    centre = points.mean(axis=0)
+    framing = Framing(points, 0.04, turned(heading(points, base), np.radians(35.0), np.radians(30.0)))
+    np.testing.assert_allclose(heading(points, base), [-1.0, 0.0, 0.0], atol=0.02)
+    fov, width, height = np.radians(60.0), 1600, 900
     for view in ("frame", "top", "side"):
-        client = SimpleNamespace(camera=SimpleNamespace())
-        view_from(client, points, base, view)
+        client = SimpleNamespace(camera=SimpleNamespace(fov=fov, image_width=width, image_height=height))
+        view_from(client, framing, base, view, origin=np.array([1.0, 0.0, 0.0]))
         cam = client.camera
-        np.testing.assert_allclose(cam.look_at, centre)
-        offset = np.asarray(cam.position) - centre
+        position, look_at = np.asarray(cam.position) + [1.0, 0.0, 0.0], np.asarray(cam.look_at) + [1.0, 0.0, 0.0]
+        offset = position - look_at
         if view == "top":
-            np.testing.assert_allclose(offset[:2], 0.0, atol=1e-12)
-            assert offset[2] > 2.0 and np.asarray(cam.up_direction)[0] > 0.99  # robot (-x) at the bottom
+            np.testing.assert_allclose(offset[:2], 0.0, atol=1e-9)
+            assert offset[2] > 1.0 and np.asarray(cam.up_direction)[0] > 0.99  # robot (-x) at the bottom
         elif view == "side":
-            assert abs(offset[2]) < 1e-12 and offset[0] < -2.0  # level, from the robot's side
+            assert abs(offset[2]) < 1e-9 and offset[0] < -1.0  # level, from the robot's side
         else:
-            assert offset[0] < 0.0  # from the robot's side
+            assert offset[0] < 0.0 and offset[2] > 0.0  # from the robot's side, from above
+            np.testing.assert_allclose(offset / np.linalg.norm(offset), framing.direction, atol=1e-9)
+        # Every point shows in the free view (left of the panel), as close as that allows.
+        at, depth = screen(points, position, look_at, np.asarray(cam.up_direction), fov, width / height)
+        assert np.all(depth > 0)
+        free_x = (at[:, 0] + PANEL_SHARE) / (1.0 - PANEL_SHARE)  # -1 to 1 across the free view
+        assert np.all(np.abs(free_x) <= FILL + 1e-9) and np.all(np.abs(at[:, 1]) <= FILL + 1e-9)
+        assert max(np.ptp(free_x), np.ptp(at[:, 1])) > 2.0 * FILL - 0.1, view  # the points fill it
     with pytest.raises(ValueError, match="unknown view"):
-        view_from(SimpleNamespace(camera=SimpleNamespace()), points, base, "under")
+        view_from(SimpleNamespace(camera=SimpleNamespace()), framing, base, "under")
+
+
+def test_the_frame_view_and_rest_pose_keep_the_robot_out_of_the_picture():
+    from sldseg.app.panels.layers import NOMINAL_ASPECT, NOMINAL_FOV, UP, choose_framing, fit, hidden_share
+    from sldseg.core.robot.model import base_pose
+
+    rng = np.random.default_rng(1)
+    wall = np.c_[np.full(400, 2.0), rng.uniform(-1.0, 1.0, 400), rng.uniform(1.0, 2.0, 400)]  # facing -x
+    base = base_pose(0.8, 0.0, 0.0)
+    shoulder = np.array([0.0, 0.0, 0.7])
+    # Candidate "robots": a column reaching up in front of the wall, and one bent away, low.
+    column = rng.uniform([1.6, -0.15, 0.0], [1.9, 0.15, 2.5], (2000, 3))
+    low = np.c_[np.linspace(0.4, 0.8, 200), np.full(200, -0.5), np.full(200, 0.3)]
+    framing, k, hidden = choose_framing(wall, 0.04, base, shoulder, [column, low], np.zeros(2))
+    assert k == 1 and hidden == 0.0
+    assert framing.direction[0] < 0.0 and framing.direction[2] > 0.0  # from the robot's side, above
+    position, look_at = fit(wall, 0.04, framing.direction, UP, NOMINAL_FOV, NOMINAL_ASPECT)
+    assert position[2] >= 0.7 + 0.3  # above the shoulder
+    assert hidden_share(wall, column, position, look_at, UP, NOMINAL_FOV, NOMINAL_ASPECT) > 0.05
+    # A pose touching the structure loses even when it hides less.
+    _, k, _ = choose_framing(wall, 0.04, base, shoulder, [column, low], np.array([0.0, 0.5]))
+    assert k == 0
+
+
+def test_the_rest_poses_are_within_limits_and_free_of_self_collision():
+    from sldseg.app.robot_scene import REST_FOLDS_DEG, REST_TURNS_DEG, rest_candidates
+    from sldseg.core.robot.model import Robot
+
+    robot = Robot.default()
+    poses = rest_candidates(robot)
+    assert len(poses) == len(REST_FOLDS_DEG) * len(REST_TURNS_DEG)
+    assert all(robot.within_limits(q) and not robot.self_collision(q) for q in poses)
 
 
 def test_segment_and_height_legends_count_what_the_colours_hold():
