@@ -129,7 +129,7 @@ class SettingsPanel:
     def _on_save(self, client) -> None:
         data = (json.dumps(settings_document(self.settings()), indent=1) + "\n").encode()
         if client is not None:
-            client.send_file_download("sldseg-settings.json", data)
+            client.send_file_download("sldseg-settings.json", data, save_immediately=True)
 
     def _on_load(self, client, name: str, path: Path) -> None:
         try:
