@@ -252,8 +252,9 @@ def plan_campaign(cloud: Cloud, slds: SLDs, robot: Robot, bases: np.ndarray, alo
     chosen = minimum_cover(reach.posable, campaign.coverage, campaign.cover_time_limit)
     chosen = chosen[np.argsort(along[chosen], kind="stable")]
     station = assign(reach.posable[chosen], slds.centres, bases[chosen], campaign.neighbour_radius)
-    # The routing solver's plans are planned one station at a time: with 2 threads they took 0.85x
-    # the time of one (the solver holds the GIL and gets a fixed wall time); the quick plans 1.57x.
+    # The routing solver's plans are planned one station at a time: on 2 threads they ran 1.12x as
+    # fast on a quiet machine and 0.85x on a loaded one, and each station's solver got less search in
+    # its fixed wall time. The quick plans of a 10M-point span's 8 stations: 1.53x, the same plans.
     threads = 1 if campaign.optimise else max(workers, 1)
     stations = _plan_stations(cloud, slds, robot, env, bases, along, reach, chosen, station, params, task, solver,
                               plan_params, campaign.optimise, threads, lambda f: report("stations", f), cluster)
