@@ -6,16 +6,13 @@ from __future__ import annotations
 
 import errno
 import io
-import threading
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from sldseg.app.panels.campaign import NO_STATION
-from sldseg.app.server import App, ServerConfig
-from tests.conftest import SCANS
-from tests.test_browser import free_port
+from tests.conftest import SCANS, running_app
 
 CLIENT = 7
 
@@ -36,18 +33,8 @@ class Client:
 
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
-    import viser
-
-    tmp = tmp_path_factory.mktemp("app")
-    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
-    app = App(server, ServerConfig(data_dirs=(SCANS,), out_dir=tmp / "plans", upload_dir=tmp / "uploads"))
-    shown = threading.Event()
-    inner = app.publish
-    app.session._publish = lambda p: (inner(p), shown.set())
-    app.open(SCANS / "scanned_panel_with_hole.ply")
-    assert app.session.wait_idle(180) and shown.is_set()
-    yield app
-    server.stop()
+    with running_app(tmp_path_factory.mktemp("app"), SCANS, SCANS / "scanned_panel_with_hole.ply") as app:
+        yield app
 
 
 def full_disk(path):

@@ -13,14 +13,13 @@ from __future__ import annotations
 import dataclasses
 import io
 import shutil
-import threading
 import time
 
 import numpy as np
 import pytest
 
-from tests.conftest import SCANS
-from tests.test_browser import CHROMIUM, CHROMIUM_ARGS, ROOT, free_port, serving
+from tests.conftest import SCANS, published, running_app
+from tests.test_browser import CHROMIUM, CHROMIUM_ARGS, ROOT, serving
 
 VIEWPORT = {"width": 1400, "height": 900}
 #: A pixel differing from the empty scene by more than this (sum over RGB) is drawn.
@@ -149,25 +148,14 @@ def test_the_beam_scan_opens_framed_and_the_views_keep_the_discs_in_view(tmp_pat
 
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
-    import viser
-
-    from sldseg.app.server import App, ServerConfig
-
-    tmp = tmp_path_factory.mktemp("app")
-    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
-    app = App(server, ServerConfig(data_dirs=(SCANS,), out_dir=tmp / "plans", upload_dir=tmp / "uploads"))
-    yield app
-    server.stop()
+    with running_app(tmp_path_factory.mktemp("app"), SCANS) as app:
+        yield app
 
 
 def open_and_wait(app, **request) -> None:
     from sldseg.app.session import Request
 
-    shown = threading.Event()
-    inner = app.publish
-    app.session._publish = lambda p: (inner(p), shown.set())
-    app.session.submit(Request(**request))
-    assert app.session.wait_idle(180) and shown.is_set()
+    published(app, lambda: app.session.submit(Request(**request)))
 
 
 def test_a_new_cloud_is_framed_and_a_new_mu_keeps_the_camera(app, monkeypatch):

@@ -6,7 +6,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import shutil
-import threading
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +17,7 @@ from sldseg.core.params import Params
 from sldseg.core.pipeline import Pipeline
 from sldseg.core.plans.compare import change_text, compare_rows, compare_table, metric_values, snapshot
 from sldseg.core.robot.model import Robot
+from tests.conftest import running_app
 
 SCENES = Path(__file__).resolve().parent.parent / "assets" / "scenes"
 CHANNEL = SCENES / "channel.ply"  # core.simulation.scenes.channel, scanned: 601 SLDs at Table 1
@@ -110,21 +110,8 @@ def shown_values(published) -> dict[str, str]:
 
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
-    import viser
-
-    from sldseg.app.server import App, ServerConfig
-    from tests.test_browser import free_port
-
-    tmp = tmp_path_factory.mktemp("compare")
-    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
-    app = App(server, ServerConfig(data_dirs=(SCENES,), out_dir=tmp / "plans", upload_dir=tmp / "uploads"))
-    shown = threading.Event()
-    inner = app.publish
-    app.session._publish = lambda p: (inner(p), shown.set())
-    app.open(CHANNEL)
-    assert app.session.wait_idle(180) and shown.is_set()
-    yield app
-    server.stop()
+    with running_app(tmp_path_factory.mktemp("compare"), SCENES, CHANNEL) as app:
+        yield app
 
 
 def move(app, **values) -> None:

@@ -6,7 +6,6 @@ from __future__ import annotations
 import math
 import re
 import time
-from dataclasses import dataclass
 
 import coal
 import numpy as np
@@ -17,24 +16,14 @@ from sldseg.core.robot.diagnose import diagnose, diagnose_sld
 from sldseg.core.robot.environment import Environment
 from sldseg.core.robot.ik import IKParams
 from sldseg.core.robot.model import Robot
-from sldseg.core.robot.poses import STATUS_NAMES, SolverParams, Status, select_poses, within_reach
+from sldseg.core.robot.poses import STATUS_NAMES, Discs, SolverParams, Status, select_poses, within_reach
 from sldseg.core.robot.task import TaskParams
 from tests.robot_checks import independent_aim, independent_self_collision, point_clearance
+from tests.test_poses import _wall
 
 TASK = TaskParams()
 #: A sentence naming a measured value and the bound it broke, with units.
 COMPARISON = re.compile(r"-?\d+\.\d+ ?(m|°) [<>] (its limit )?-?\d+\.\d+ ?(m|°)")
-
-
-@dataclass(frozen=True)
-class Discs:
-    centres: np.ndarray
-    normals: np.ndarray
-
-
-def _wall(rng, x, y0, y1, z0, z1, density=20000.0, noise=0.001):
-    n = int(density * (y1 - y0) * (z1 - z0))
-    return np.c_[x + rng.normal(0, noise, n), rng.uniform(y0, y1, n), rng.uniform(z0, z1, n)]
 
 
 def _solved(robot, centre, normal, points, solver=SolverParams()) -> Status:

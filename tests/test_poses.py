@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import dataclass
 
 import numpy as np
 import pytest
@@ -14,17 +13,11 @@ from sldseg.core.params import TABLE1_TAU_Q_DEG, Params
 from sldseg.core.robot.environment import Environment
 from sldseg.core.robot.joint_thresholds import ThresholdError, derive_joint_thresholds
 from sldseg.core.robot.model import Robot, base_pose
-from sldseg.core.robot.poses import STATUS_NAMES, PoseError, SolverParams, Status, select_poses
+from sldseg.core.robot.poses import STATUS_NAMES, Discs, PoseError, SolverParams, Status, select_poses
 from sldseg.core.robot.task import TaskError, TaskParams
 from tests.robot_checks import independent_aim, independent_self_collision, point_clearance
 
 TASK = TaskParams()
-
-
-@dataclass(frozen=True)
-class Discs:
-    centres: np.ndarray
-    normals: np.ndarray
 
 
 def _wall(rng, x, y0, y1, z0, z1, density=20000.0, noise=0.001):
