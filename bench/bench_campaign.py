@@ -33,9 +33,9 @@ def peak_mb(who: int) -> float:
 
 class FootprintPeak:
     """The highest summed resident memory of this process and all its descendants (MB), sampled every 0.2 s
-    on a thread while in the context: the number that must fit the machine."""
+    on a thread from `start()` to `stop()`: the number that must fit the machine."""
 
-    def __enter__(self) -> FootprintPeak:
+    def start(self) -> FootprintPeak:
         import threading
 
         self.peak, self._stop = 0.0, threading.Event()
@@ -56,7 +56,7 @@ class FootprintPeak:
                     pass
             self.peak = max(self.peak, total / 1e6)
 
-    def __exit__(self, *exc) -> None:
+    def stop(self) -> None:
         self._stop.set()
         self._thread.join()
 
@@ -102,7 +102,7 @@ def main() -> None:
         print(f"wrote a {args.points:,}-point girder_span cloud ({path.stat().st_size / 1e6:.0f} MB) "
               f"in {time.perf_counter() - t:.1f} s (not counted below)")
         base_mb = peak_mb(resource.RUSAGE_SELF)
-        footprint = FootprintPeak().__enter__()
+        footprint = FootprintPeak().start()
         t0 = time.perf_counter()
         cloud = load_cloud(path)
         t1 = time.perf_counter()
@@ -120,7 +120,7 @@ def main() -> None:
     campaign = plan_campaign(cloud, slds, robot, bases, along, campaign=CampaignParams(spacing=args.spacing),
                              environment=env, workers=2, progress=progress)
     t4 = time.perf_counter()
-    footprint.__exit__()
+    footprint.stop()
     print(f"end to end, {len(cloud.points):,} points, {len(slds):,} SLDs, {len(bases)} candidates "
           f"{args.spacing} m apart: load {t1 - t0:.1f} s, SLDs {t2 - t1:.1f} s, collision model {t3 - t2:.1f} s, "
           f"campaign (2 workers) {t4 - t3:.1f} s (candidates {stage_start['stations'] - t3:.1f} s, "

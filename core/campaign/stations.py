@@ -12,12 +12,13 @@ number of them.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import pickle
 import threading
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor, as_completed
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -133,7 +134,12 @@ class Campaign:
 
     def share(self, k: int) -> StationShare:
         """Station k's share, to replan it alone (`Pipeline.set_only`) at any μ."""
-        return StationShare(self.centres, self.station_of, k)
+        return StationShare(self.centres, self.station_of, k, self._digest)
+
+    @functools.cached_property
+    def _digest(self) -> str:
+        """Names this campaign's SLDs and stations in the shares' keys (hashed once, not per share)."""
+        return hashlib.sha256(self.centres.tobytes() + self.station_of.tobytes()).hexdigest()
 
 
 @dataclass(frozen=True, eq=False)
@@ -146,11 +152,12 @@ class StationShare:
     station_of: np.ndarray
     """(m,) station index of each, -1 for none."""
     station: int
-    key: tuple = field(init=False)
+    digest: str
+    """Of centres and station_of (`Campaign`'s)."""
 
-    def __post_init__(self) -> None:
-        digest = hashlib.sha256(self.centres.tobytes() + self.station_of.tobytes()).hexdigest()
-        object.__setattr__(self, "key", ("station", self.station, digest))
+    @property
+    def key(self) -> tuple:
+        return "station", self.station, self.digest
 
     def ids(self, slds: SLDs) -> np.ndarray:
         """(k,) ascending ids of the station's SLDs among ``slds``."""
