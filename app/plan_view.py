@@ -4,11 +4,9 @@
 from __future__ import annotations
 
 from sldseg.core.pipeline import Result
-from sldseg.core.plans.waypoints import Waypoints, schedule_waypoints
+from sldseg.core.plans.waypoints import Waypoints
 
 
 def result_waypoints(result: Result) -> Waypoints:
     """The default plan of a computed result, as the plan file would hold it."""
-    s = result.plan.chosen
-    return schedule_waypoints(s.order, s.t_s, s.stream_on, result.poses.q, result.labels, result.slds.centres,
-                              result.slds.normals)
+    return result.plan.chosen.waypoints(result.slds.centres, result.slds.normals, result.poses.q, result.labels)

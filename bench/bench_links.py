@@ -29,7 +29,6 @@ from sldseg.core.pipeline import Pipeline
 from sldseg.core.plans.links import LinkParams, link_times, plan_link, plan_links
 from sldseg.core.plans.motion import ptp_path, reach_radii
 from sldseg.core.plans.plan import PlanParams
-from sldseg.core.plans.waypoints import schedule_waypoints
 from sldseg.core.robot.model import Robot
 from sldseg.core.robot.placement import sidecar_base
 from sldseg.core.robot.pose_pool import PosePool
@@ -42,7 +41,7 @@ def scene_links(robot: Robot, name: str):
     pipeline = Pipeline(load_cloud(path), robot, T, plan_params=PlanParams(optimiser_time_limit=0.5))
     r = pipeline.run(Params(), optimise=False)
     c = r.plan.chosen
-    w = schedule_waypoints(c.order, c.t_s, c.stream_on, r.poses.q, r.labels, r.slds.centres, r.slds.normals)
+    w = c.waypoints(r.slds.centres, r.slds.normals, r.poses.q, r.labels)
     starts = np.flatnonzero(~w.stream_on)
     pairs = [(robot.home, w.q[0]), *((w.q[k - 1], w.q[k]) for k in starts[1:]), (w.q[-1], robot.home)]
     return T, pipeline.environment, pairs

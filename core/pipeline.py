@@ -36,8 +36,8 @@ from sldseg.core.plans.coverage import CoverageReport, result_coverage
 from sldseg.core.plans.executable import Executable, executable_plan
 from sldseg.core.plans.links import LinkParams
 from sldseg.core.plans.motion import MotionParams
+from sldseg.core.plans.pass_plan import pass_waypoints
 from sldseg.core.plans.plan import Plan, PlanParams, plan_blasting
-from sldseg.core.plans.waypoints import schedule_waypoints
 from sldseg.core.robot.environment import Environment
 from sldseg.core.robot.model import Robot
 from sldseg.core.robot.placed import PlacedRobot, check_base
@@ -265,9 +265,18 @@ class Pipeline:
         if criteria.facing_away is not None and criteria.facing_away.any():
             cut = criteria.facing_away if cut is None else cut | criteria.facing_away
         blocked = None if cut is None else PairSet(criteria.i[cut], criteria.j[cut], criteria.n)
+        passes = None
+        if optimise:  # the pass plan poses every waypoint: with the slower plans, not the quick answer
+            report("passes", 0.0)
+            passes = pass_waypoints(self.cloud.points, slds.point_labels, slds.centres, slds.normals, poses.q, labels,
+                                    params.radius, self.plan_params.spot_speed, self.robot.at(self.T_world_base),
+                                    self.environment, self.task, self.solver,
+                                    progress=lambda f: report("passes", f))
+            seconds["passes"] = time.perf_counter() - t
         plan = plan_blasting(slds.centres, slds.normals, poses.q, labels, params, self.robot.velocity_limit,
-                             self.plan_params, edges=(i, j), optimise=optimise, cancelled=cancelled, blocked=blocked)
-        seconds["plan"] = time.perf_counter() - t
+                             self.plan_params, edges=(i, j), optimise=optimise, cancelled=cancelled, blocked=blocked,
+                             passes=passes)
+        seconds["plan"] = time.perf_counter() - t - seconds.get("passes", 0.0)
         report("plans", 1.0)
         coverage = None
         if optimise:  # the final plan's coverage; the quick first answer goes without
@@ -307,8 +316,7 @@ def plan_coverage_of(cloud: Cloud, plan: Plan, slds: SLDs, poses: Poses, labels:
     """The blast coverage of `plan`'s default over the cloud's points ``thinned(n, COVERAGE_POINTS)``."""
     report("coverage", 0.0)
     chosen = plan.chosen
-    waypoints = schedule_waypoints(chosen.order, chosen.t_s, chosen.stream_on, poses.q, labels,
-                                   slds.centres, slds.normals)
+    waypoints = chosen.waypoints(slds.centres, slds.normals, poses.q, labels)
     keep = thinned(len(cloud.points), COVERAGE_POINTS)
     normals = None if cloud.normals is None else cloud.normals[keep]
     return result_coverage(cloud.points[keep], normals, slds.point_labels[keep], slds.centres,

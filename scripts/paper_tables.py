@@ -19,7 +19,6 @@ from sldseg.core.pipeline import Pipeline
 from sldseg.core.plans.coverage import result_coverage
 from sldseg.core.plans.formats.plan_file import plan_metrics
 from sldseg.core.plans.report import percent, plans_table
-from sldseg.core.plans.waypoints import schedule_waypoints
 from sldseg.core.robot.model import Robot, base_pose
 from sldseg.core.robot.placement import sidecar_base
 
@@ -129,8 +128,7 @@ def main() -> None:
 
 def schedule_coverage(cloud, r, schedule) -> dict:
     """The coverage summary of one of a result's plans."""
-    w = schedule_waypoints(schedule.order, schedule.t_s, schedule.stream_on, r.poses.q, r.labels, r.slds.centres,
-                           r.slds.normals)
+    w = schedule.waypoints(r.slds.centres, r.slds.normals, r.poses.q, r.labels)
     return result_coverage(cloud.points, cloud.normals, r.slds.point_labels, r.slds.centres, r.slds.normals,
                            r.labels, r.poses.ok, w, r.plan.rates).summary()
 

@@ -24,7 +24,7 @@ from sldseg.core.clouds.cloud import load_cloud
 from sldseg.core.params import Params
 from sldseg.core.pipeline import Pipeline
 from sldseg.core.plans.coverage import blast_dose, facing_normals, point_areas
-from sldseg.core.plans.waypoints import Waypoints, schedule_waypoints
+from sldseg.core.plans.waypoints import Waypoints
 from sldseg.core.robot.model import Robot
 from sldseg.core.simulation.scan import read_ply_labels, sld_parts
 from sldseg.core.simulation.scenes import PARTS, make_scene
@@ -51,8 +51,7 @@ def measure(pipeline: Pipeline, params: Params, part: np.ndarray, rib_spacing: f
     spanning = [s for s in range(r.n_segments) if len(set(side[(r.labels == s) & (parts == web)])) > 1]
     web_segments = [s for s in range(r.n_segments) if np.mean(parts[r.labels == s] == web) > 0.5]
     chosen = r.plan.chosen
-    w = schedule_waypoints(chosen.order, chosen.t_s, chosen.stream_on, r.poses.q, r.labels, r.slds.centres,
-                           r.slds.normals)
+    w = chosen.waypoints(r.slds.centres, r.slds.normals, r.poses.q, r.labels)
     normals = facing_normals(cloud.points, cloud.normals, r.slds.point_labels, r.slds.centres, r.slds.normals)
     dose = blast_dose(cloud.points, subset(w, np.isin(w.segment, web_segments)), r.params.radius,
                       r.plan.rates.first_disc_s, normals)

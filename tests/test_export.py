@@ -17,7 +17,7 @@ from sldseg.core.plans.formats.plan_file import (
     plan_document,
     write_plan,
 )
-from sldseg.core.plans.plan import PLAN_NAMES, plan_blasting
+from sldseg.core.plans.plan import SLD_PLANS, plan_blasting
 from sldseg.core.robot.model import Robot
 from sldseg.core.robot.task import TaskParams
 from sldseg.core.segments.clustering import NO_POSE, segment_slds
@@ -95,7 +95,7 @@ def test_the_whole_cost_is_recomputed_from_waypoints_csv_alone(document, tmp_pat
         "abrasive_kg": blasting * speed * rates["abrasive_per_metre_kg_m"],
     }
     metrics = back["metrics"]
-    assert set(metrics["plans"]) == set(PLAN_NAMES)
+    assert set(metrics["plans"]) == set(SLD_PLANS)
     assert metrics["after"] == metrics["plans"][metrics["default"]]
     for key, value in expected.items():
         assert np.allclose(metrics["after"][key], value, rtol=1e-6), key

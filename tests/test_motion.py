@@ -25,7 +25,6 @@ from sldseg.core.plans.motion import (
     reach_radii,
 )
 from sldseg.core.plans.plan import PlanParams
-from sldseg.core.plans.waypoints import schedule_waypoints
 from sldseg.core.robot.environment import Environment
 from sldseg.core.robot.model import Robot
 from sldseg.core.robot.placement import sidecar_base
@@ -126,7 +125,7 @@ def test_the_channel_plan_replayed_as_a_krc_runs_it():
     pipeline = Pipeline(load_cloud(path), robot, T, plan_params=PlanParams(optimiser_time_limit=0.5))
     r = pipeline.run(Params(), optimise=False)
     c = r.plan.chosen
-    w = schedule_waypoints(c.order, c.t_s, c.stream_on, r.poses.q, r.labels, r.slds.centres, r.slds.normals)
+    w = c.waypoints(r.slds.centres, r.slds.normals, r.poses.q, r.labels)
     params = MotionParams()
     moves = check_program(robot, T, pipeline.environment, Program.of(w, robot.home), params)
     assert [(m.kind, m.start, m.end) for m in moves] == program_transitions(w)

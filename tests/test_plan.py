@@ -9,8 +9,8 @@ import pytest
 from sldseg.core.params import Params
 from sldseg.core.plans.cost import plan_cost, ptp_times
 from sldseg.core.plans.plan import (
-    PLAN_NAMES,
     SEGMENT_PLANS,
+    SLD_PLANS,
     PlanError,
     PlanParams,
     Run,
@@ -124,7 +124,7 @@ def walls_plan():
 
 def test_every_plan_visits_every_posed_sld_exactly_once(walls_plan):
     centres, normals, q, labels, plan = walls_plan
-    assert tuple(plan.schedules) == PLAN_NAMES
+    assert tuple(plan.schedules) == SLD_PLANS  # no passes given: no pass plan
     posed = np.flatnonzero(labels != NO_POSE)
     for s in plan.schedules.values():
         assert np.array_equal(np.sort(s.order), posed), s.name
@@ -229,7 +229,7 @@ def test_a_fast_plan_leaves_out_only_the_optimised_orders(walls_plan):
     centres, normals, q, labels, full = walls_plan
     fast = make_plan(centres, normals, q, labels, b_edges(centres, normals, q), optimise=False)
     assert not fast.optimised and full.optimised
-    assert set(fast.schedules) == set(PLAN_NAMES) - {"segments_optimised", "optimised_no_segments"}
+    assert set(fast.schedules) == set(SLD_PLANS) - {"segments_optimised", "optimised_no_segments"}
     for name, s in fast.schedules.items():
         assert np.array_equal(s.order, full.schedules[name].order)
 

@@ -147,11 +147,12 @@ def ptp_times(dq: np.ndarray, velocity_limit: np.ndarray, acceleration_limit: np
     return t.max(axis=1, initial=0.0)
 
 
-def blast_times(dist: np.ndarray, dq: np.ndarray, rates: Rates) -> np.ndarray:
-    """(k,) s of stream-on steps: spot distance (k,) m at the spot speed, unless a joint of
-    |dq| (k, 6) rad would exceed its velocity limit, which then sets the pace."""
+def blast_times(dist: np.ndarray, dq: np.ndarray, rates: Rates, speed: np.ndarray | None = None) -> np.ndarray:
+    """(k,) s of stream-on steps: spot distance (k,) m at the spot speed (or each step's ``speed``
+    (k,) m/s, a pass plan's), unless a joint of |dq| (k, 6) rad would exceed its velocity limit,
+    which then sets the pace."""
     joint_bound = (np.abs(dq) / rates.velocity_limit).max(axis=1, initial=0.0)
-    return np.maximum(np.asarray(dist) / rates.spot_speed, joint_bound)
+    return np.maximum(np.asarray(dist) / (rates.spot_speed if speed is None else speed), joint_bound)
 
 
 def step_times(dist: np.ndarray, dq: np.ndarray, on: np.ndarray, rates: Rates) -> np.ndarray:
@@ -160,11 +161,11 @@ def step_times(dist: np.ndarray, dq: np.ndarray, on: np.ndarray, rates: Rates) -
     return _step_parts(dist, dq, on, rates)[0]
 
 
-def _step_parts(dist: np.ndarray, dq: np.ndarray, on: np.ndarray, rates: Rates
+def _step_parts(dist: np.ndarray, dq: np.ndarray, on: np.ndarray, rates: Rates, speed: np.ndarray | None = None
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """`step_times` (k,) s, and its parts: the blasting times (k_on,) of the stream-on steps and
-    the joint-space move times (k_off,) of the halted ones."""
-    blast = blast_times(dist[on], dq[on], rates)
+    the joint-space move times (k_off,) of the halted ones; ``speed`` (k,) m/s per step or None."""
+    blast = blast_times(dist[on], dq[on], rates, None if speed is None else speed[on])
     link = ptp_times(dq[~on], rates.velocity_limit, rates.acceleration_limit)
     dt = np.empty(len(dist))
     dt[on], dt[~on] = blast, rates.halt_overhead + link + rates.first_disc_s
@@ -183,10 +184,11 @@ def order_step_times(order: np.ndarray, centres: np.ndarray, normals: np.ndarray
 
 
 def timed_cost(order: np.ndarray, stream_on: np.ndarray, centres: np.ndarray, q: np.ndarray, rates: Rates,
-               continuous: np.ndarray | None = None, vias: dict[int, np.ndarray] | None = None
-               ) -> tuple[np.ndarray, PlanCost]:
+               continuous: np.ndarray | None = None, vias: dict[int, np.ndarray] | None = None,
+               speed: np.ndarray | None = None) -> tuple[np.ndarray, PlanCost]:
     """The trajectory's times and the cost of visiting ``order`` (m,) with ``stream_on`` (m,)
-    bool, from one pass over its steps; centres (n, 3) m, q (n, 6) rad.
+    bool, from one pass over its steps; centres (n, 3) m, q (n, 6) rad; ``speed`` (n,) m/s: the
+    spot speed of the stream-on step into each point (a pass plan's), None: the rates'.
 
     ``vias``: halted step k (from ``order[k]`` to ``order[k + 1]``) → (v, 6) rad the via points of
     its link planned around the steel; such a link costs its rest-to-rest moves through them
@@ -203,7 +205,7 @@ def timed_cost(order: np.ndarray, stream_on: np.ndarray, centres: np.ndarray, q:
     on = on[1:]
     runs = int(len(order) - on.sum())
     halts = runs - 1
-    dt, blast_dt, link_dt = _step_parts(dist, dq, on, rates)
+    dt, blast_dt, link_dt = _step_parts(dist, dq, on, rates, None if speed is None else np.asarray(speed)[order[1:]])
     if vias:
         dq, dt, link_dt = dq.copy(), dt.copy(), link_dt.copy()
         halted = np.flatnonzero(~on)

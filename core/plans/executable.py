@@ -122,6 +122,8 @@ def make_executable(schedule: Schedule, centres: np.ndarray, q: np.ndarray, rate
     as `motion.check_program` replays it). ``links`` defaults to ``LinkParams`` at the motion check's
     clearance and step; ``workers``: a `PosePool` to plan links in, or None; ``cache``: `split_runs`'."""
     links = links or LinkParams(clearance=motion.clearance, sample_step=motion.sample_step)
+    if schedule.points is not None:  # a pass plan visits its own waypoints
+        centres, q = schedule.points.centres, schedule.points.q
     order = schedule.order
     qw = q[order]
     seconds = {}
@@ -153,8 +155,8 @@ def make_executable(schedule: Schedule, centres: np.ndarray, q: np.ndarray, rate
     seconds["links"] = time.perf_counter() - started
 
     step_vias = {a: v for (a, b), v in vias.items() if a >= 0 and b >= 0}
-    t_s, cost = timed_cost(order, on, centres, q, rates, continuous, step_vias)
-    split = Schedule(name=schedule.name, order=order, stream_on=on, t_s=t_s, cost=cost)
+    t_s, cost = timed_cost(order, on, centres, q, rates, continuous, step_vias, speed=schedule.speeds())
+    split = Schedule(name=schedule.name, order=order, stream_on=on, t_s=t_s, cost=cost, points=schedule.points)
     program = Program(q=qw, t_s=t_s, stream_on=on, home=home, vias=vias)
     transitions = tuple(lins[end] if kind == "lin" else joint_moves[(start, end)]
                         for kind, start, end in program_transitions(program))

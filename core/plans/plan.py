@@ -21,7 +21,7 @@ The default plan is the segment plan of least cycle time.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numba
 import numpy as np
@@ -47,7 +47,9 @@ from sldseg.core.segments.clustering import ISOLATED
 DENSE_LIMIT = 3000
 #: Plan names in the order tables list them.
 PLAN_NAMES = ("boustrophedon", "segments_boustrophedon", "segments_graph_walk", "segments_optimised",
-              "optimised_no_segments")
+              "optimised_no_segments", "segments_passes")
+#: The plans whose waypoints are the SLDs' centres (each posed SLD once); the pass plan's are its own.
+SLD_PLANS = PLAN_NAMES[:-1]
 #: The plans that use the segmentation; the default is the best of these.
 SEGMENT_PLANS = ("segments_boustrophedon", "segments_graph_walk", "segments_optimised")
 PLAN_TITLES = {
@@ -56,6 +58,7 @@ PLAN_TITLES = {
     "segments_graph_walk": "(b') segments, walk along B",
     "segments_optimised": "(c) segments, optimised order",
     "optimised_no_segments": "(d) no segments, optimised order",
+    "segments_passes": "(e) segments, passes spaced by the footprint",
 }
 
 
@@ -113,22 +116,77 @@ class Run:
 
 
 @dataclass(frozen=True)
+class PathPoints:
+    """The waypoints of a plan that are not SLD centres (a pass plan's, `passes`), p of them."""
+
+    centres: np.ndarray
+    """(p, 3) spot positions (m)."""
+    normals: np.ndarray
+    """(p, 3) unit surface normals there."""
+    q: np.ndarray
+    """(p, 6) poses (rad)."""
+    speed: np.ndarray
+    """(p,) spot speed of the stream-on step into each (m/s)."""
+    segment: np.ndarray
+    """(p,) int64 segment each blasts (ISOLATED for an isolated SLD's)."""
+    sld_id: np.ndarray
+    """(p,) int64 the SLD nearest each."""
+
+    def __len__(self) -> int:
+        return len(self.segment)
+
+    @staticmethod
+    def concatenate(parts: list[PathPoints]) -> PathPoints:
+        if not parts:
+            return PathPoints(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 6)), np.zeros(0),
+                              np.zeros(0, np.int64), np.zeros(0, np.int64))
+        return PathPoints(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(PathPoints)))
+
+
+@dataclass(frozen=True)
 class Schedule:
-    """One executable plan: every posed SLD once, the stream on or halted before each."""
+    """One executable plan: every posed SLD (or, with ``points``, every waypoint) once, the
+    stream on or halted before each."""
 
     name: str
     order: np.ndarray
-    """(m,) int64 SLDs in execution order."""
+    """(m,) int64 SLDs in execution order (with ``points``: indices into them)."""
     stream_on: np.ndarray
     """(m,) bool: the stream stays on from the previous SLD to this one (False at the first)."""
     t_s: np.ndarray
     """(m,) s: when the spot finishes each SLD, from the start."""
     cost: PlanCost
+    points: PathPoints | None = field(default=None, repr=False)
+    """The waypoints ``order`` indexes when they are not SLD centres (a pass plan), else None."""
 
     def runs(self, labels: np.ndarray) -> tuple[Run, ...]:
-        """The stream-on passes, split at every halt; labels (n,) give each run's segment."""
+        """The stream-on passes, split at every halt; labels (n,) give each run's segment (with
+        ``points``: the points' own, and ``sld_ids`` are the points' indices)."""
         pieces = np.split(self.order, np.flatnonzero(~self.stream_on[1:]) + 1) if len(self.order) else []
-        return tuple(Run(int(labels[p[0]]), p) for p in pieces)
+        segment = labels if self.points is None else self.points.segment
+        return tuple(Run(int(segment[p[0]]), p) for p in pieces)
+
+    def arrays(self, centres: np.ndarray, normals: np.ndarray, q: np.ndarray, labels: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """What ``order`` indexes: the SLDs' centres, normals (n, 3), poses (n, 6) and labels (n,)
+        with their ids, or the ``points``' own; as (centres, normals, q, segment, sld_id)."""
+        if self.points is None:
+            return centres, normals, q, labels, np.arange(len(labels))
+        p = self.points
+        return p.centres, p.normals, p.q, p.segment, p.sld_id
+
+    def speeds(self) -> np.ndarray | None:
+        """(p,) m/s the points' spot speeds for `cost.timed_cost`, None for an SLD plan (the rates')."""
+        return None if self.points is None else self.points.speed
+
+    def waypoints(self, centres: np.ndarray, normals: np.ndarray, q: np.ndarray, labels: np.ndarray):
+        """The schedule as `waypoints.Waypoints` in execution order, over the SLDs' arrays (see `arrays`)."""
+        from sldseg.core.plans.waypoints import Waypoints  # the robot model's import stays out of plan files
+
+        c, n, qq, seg, sld = self.arrays(centres, normals, q, labels)
+        order = self.order
+        return Waypoints(q=qq[order], t_s=self.t_s, stream_on=self.stream_on, run=np.cumsum(~self.stream_on) - 1,
+                         segment=seg[order], sld_id=sld[order], centres=c[order], normals=n[order])
 
 
 @dataclass(frozen=True)
@@ -204,7 +262,8 @@ def plan_blasting(centres: np.ndarray, normals: np.ndarray, q: np.ndarray, label
                   velocity_limit: np.ndarray, plan_params: PlanParams = PlanParams(),
                   continuous: np.ndarray | None = None, edges: tuple[np.ndarray, np.ndarray] | None = None,
                   optimise: bool = True, cancelled: Callable[[], bool] | None = None,
-                  blocked: PairSet | None = None) -> Plan:
+                  blocked: PairSet | None = None,
+                  passes: tuple[PathPoints, list[np.ndarray]] | None = None) -> Plan:
     """Every plan of the posed SLDs, each costed by the one model.
 
     centres, normals: (n, 3); q: (n, 6) rad; labels: (n,) from ``sldseg.core.segments.clustering``
@@ -215,6 +274,8 @@ def plan_blasting(centres: np.ndarray, normals: np.ndarray, q: np.ndarray, label
     while they are searched, stops the search early once it returns True (the caller then
     discards the plan). ``blocked``: pairs another surface stands between (the partition
     test's), over which the stream is never on when ``params.separate_across_surfaces``.
+    ``passes``: the posed waypoints of every segment's passes and each segment's chain through them
+    (`pass_plan.pass_waypoints`), for the pass plan (e); left out without them.
     """
     centres = np.asarray(centres, dtype=np.float64)
     normals = np.asarray(normals, dtype=np.float64)
@@ -251,6 +312,10 @@ def plan_blasting(centres: np.ndarray, normals: np.ndarray, q: np.ndarray, label
         walks = [Run(r.segment, follow_graph(r.sld_ids, centres, graph.indptr, graph.indices)) for r in rows]
         orders["segments_graph_walk"] = _concatenate(link_runs(walks + isolated, q, continuous))
     schedules = {name: make(name, order) for name, order in orders.items()}
+    if passes is not None:
+        alone = np.union1d(np.flatnonzero(labels == ISOLATED), off_passes(passes[0], centres, labels, radius))
+        schedules["segments_passes"] = pass_schedule(*passes, alone, centres, normals, q, labels, params, rates,
+                                                     continuous, blocked)
     if optimise and len(posed) > 0:
         budget = plan_params.optimiser_time_limit
         pieces = [min((r for r in (row, walk) if r is not None), key=lambda r: path_time(r.sld_ids))
@@ -283,6 +348,40 @@ def schedule(name: str, order: np.ndarray, centres: np.ndarray, normals: np.ndar
     on[1:] = stream_rule(order[:-1], order[1:], centres, normals, q, params, continuous, blocked)
     t_s, cost = timed_cost(order, on, centres, q, rates, continuous)
     return Schedule(name=name, order=order, stream_on=on, t_s=t_s, cost=cost)
+
+
+def off_passes(points: PathPoints, centres: np.ndarray, labels: np.ndarray, radius: float) -> np.ndarray:
+    """(k,) ids of the segments' SLDs (centres (n, 3), labels (n,)) with no pass waypoint of their
+    segment within μ (``radius``, m) of their centre: where no pass could be posed."""
+    ids = np.flatnonzero(labels >= 0)
+    if len(points) == 0:
+        return ids
+    near = cKDTree(points.centres).query_ball_point(centres[ids], radius)
+    return ids[[not np.any(points.segment[h] == labels[k]) for k, h in zip(ids, near)]]
+
+
+def pass_schedule(points: PathPoints, chains: list[np.ndarray], alone: np.ndarray, centres: np.ndarray,
+                  normals: np.ndarray, q: np.ndarray, labels: np.ndarray, params: Params, rates: Rates,
+                  continuous: np.ndarray | None = None, blocked: PairSet | None = None) -> Schedule:
+    """The pass plan (e): each segment's chain of passes over ``points`` (p waypoints) as one
+    piece, the SLDs ``alone`` (k,: the isolated ones and those no pass covers, `off_passes`) one by
+    one at their centres, linked like the other segment plans (`link_runs`), the stream on wherever
+    `stream_rule` allows, the cut pairs judged by the SLDs the two waypoints lie nearest."""
+    iso = np.asarray(alone, dtype=np.int64)
+    every = PathPoints.concatenate([points, PathPoints(centres[iso], normals[iso], q[iso],
+                                                       np.full(len(iso), rates.spot_speed),
+                                                       np.asarray(labels, dtype=np.int64)[iso], iso)])
+    runs = [Run(int(points.segment[c[0]]), np.asarray(c, dtype=np.int64)) for c in chains if len(c)]
+    runs += [Run(int(every.segment[len(points) + k]), np.array([len(points) + k])) for k in range(len(iso))]
+    order = _concatenate(link_runs(runs, every.q, continuous))
+    on = np.zeros(len(order), dtype=bool)
+    a, b = order[:-1], order[1:]
+    on[1:] = stream_rule(a, b, every.centres, every.normals, every.q, params, continuous)
+    if blocked is not None and params.separate_across_surfaces and len(blocked) and len(a):
+        sa, sb = every.sld_id[a], every.sld_id[b]
+        on[1:] &= (sa == sb) | ~blocked.contains(sa, sb)
+    t_s, cost = timed_cost(order, on, every.centres, every.q, rates, continuous, speed=every.speed)
+    return Schedule(name="segments_passes", order=order, stream_on=on, t_s=t_s, cost=cost, points=every)
 
 
 def optimised_segments(pieces: list[Run], isolated: list[Run], step: Callable[[np.ndarray], np.ndarray],

@@ -44,14 +44,6 @@ class Waypoints:
         return [slice(a, b) for a, b in zip(starts, [*starts[1:], len(self)])]
 
 
-def schedule_waypoints(order: np.ndarray, t_s: np.ndarray, stream_on: np.ndarray, q: np.ndarray,
-                       labels: np.ndarray, centres: np.ndarray, normals: np.ndarray) -> Waypoints:
-    """A schedule's waypoints: its ``order`` (k,) of SLD ids with their times and stream states
-    (k,), over the SLDs' poses q (m, 6), segment labels (m,), centres and normals (m, 3)."""
-    return Waypoints(q=q[order], t_s=t_s, stream_on=stream_on, run=np.cumsum(~stream_on) - 1,
-                     segment=labels[order], sld_id=order, centres=centres[order], normals=normals[order])
-
-
 def plan_waypoints(plan: dict) -> Waypoints:
     """The runs of a loaded plan dict as flat arrays."""
     runs = plan["runs"]
