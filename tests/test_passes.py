@@ -75,3 +75,53 @@ def test_a_convex_cylinder_gets_the_target_dose_inside():
     assert np.all(np.abs(dose[inside] - 1.0) < 0.12), (dose[inside].min(), dose[inside].max())
     for p in passes:  # on the surface
         assert np.abs(np.linalg.norm(p.centres[:, [0, 2]], axis=1) - radius).max() < 0.01
+
+
+@pytest.fixture(scope="module")
+def channel_result():
+    from sldseg.app.cli_serve import SCENES
+    from sldseg.core.clouds.cloud import load_cloud
+    from sldseg.core.pipeline import Pipeline
+    from sldseg.core.robot.model import Robot
+    from sldseg.core.robot.placement import sidecar_base
+
+    path = SCENES / "channel.ply"
+    cloud = load_cloud(path)
+    robot, T = Robot.default(), sidecar_base(path)
+    return cloud, robot, T, Pipeline(cloud, robot, T).run(Params())
+
+
+def test_every_pass_waypoint_is_aimed_within_the_task_limits_by_fk(channel_result):
+    from sldseg.core.robot.poses import aim_of
+    from sldseg.core.robot.task import TaskParams
+
+    cloud, robot, T, r = channel_result
+    s = r.plan.schedules["segments_passes"]
+    p = s.points
+    task = TaskParams()
+    standoff, angle = aim_of(robot.at(T), p.q, p.centres, p.normals)
+    assert np.all((standoff >= task.standoff_min - 1e-6) & (standoff <= task.standoff_max + 1e-6))
+    assert np.all(angle <= task.max_angle + 1e-6)
+    assert np.all((p.q >= robot.lower - 1e-9) & (p.q <= robot.upper + 1e-9))
+    # Every waypoint once; every posed SLD of a segment within μ of one of its segment's waypoints.
+    assert np.array_equal(np.sort(s.order), np.arange(len(p)))
+    for seg in range(r.n_segments):
+        near = np.linalg.norm(r.slds.centres[r.labels == seg][:, None] - p.centres[p.segment == seg][None], axis=2)
+        assert near.min(axis=1).max() <= MU + 1e-9, seg
+
+
+def test_the_pass_plan_is_costed_and_covered_by_the_same_models_as_the_others(channel_result):
+    from sldseg.core.plans.coverage import result_coverage
+
+    cloud, robot, T, r = channel_result
+    summaries = {}
+    for name in ("segments_optimised", "segments_passes"):
+        w = r.plan.schedules[name].waypoints(r.slds.centres, r.slds.normals, r.poses.q, r.labels)
+        summaries[name] = result_coverage(cloud.points, cloud.normals, r.slds.point_labels, r.slds.centres,
+                                          r.slds.normals, r.labels, r.poses.ok, w, r.plan.rates).summary()
+    c, e = summaries["segments_optimised"], summaries["segments_passes"]
+    # Measured on the channel: (c) 70 % on target, 28 % over 2x, median 1.86x; (e) 94 %, 3 %, 1.16x.
+    assert e["share_ok"] >= 0.9 and e["share_over"] < 0.1 and e["share_under"] <= 0.04
+    assert 0.9 <= e["dose_median"] <= 1.3 < c["dose_median"]
+    plans = r.plan.schedules
+    assert plans["segments_passes"].cost.abrasive_kg < plans["segments_optimised"].cost.abrasive_kg

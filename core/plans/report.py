@@ -43,7 +43,7 @@ def plans_table(metrics: dict, compact: bool = False) -> str:
         lines.append(f"| {title}{mark} | {c['cycle_time_s'] / 60:.1f} | {c['stream_on_travel_m']:.1f} "
                      f"| {c['halts']} | {joints} | {c['configuration_changes']} | {c['abrasive_kg']:.1f} |")
     if not metrics.get("optimised", True):
-        lines.append("| (c), (d) | *computing…* | | | | | |")
+        lines.append("| (c), (d), (e) | *computing…* | | | | | |")
     if compact:
         lines += ["", "; ".join(PLAN_TITLES.get(name, name) for name in metrics["plans"]) + "; ★ exported."]
     return "\n".join(lines)
