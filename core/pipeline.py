@@ -270,7 +270,7 @@ class Pipeline:
             report("passes", 0.0)
             passes = pass_waypoints(self.cloud.points, slds.point_labels, slds.centres, slds.normals, poses.q, labels,
                                     params.radius, self.plan_params.spot_speed, self.robot.at(self.T_world_base),
-                                    self.environment, self.task, self.solver,
+                                    self.environment, self.task, self.solver, self.plan_params.passes,
                                     progress=lambda f: report("passes", f))
             seconds["passes"] = time.perf_counter() - t
         plan = plan_blasting(slds.centres, slds.normals, poses.q, labels, params, self.robot.velocity_limit,

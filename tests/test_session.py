@@ -55,7 +55,7 @@ def test_a_tau_change_recomputes_graphs_only_and_a_radius_change_everything(sess
     s.submit(Request(params=dataclasses.replace(Params(), tau_d=0.1)))
     assert s.wait_idle(60)
     tau = rec.published[-1].result
-    assert set(tau.seconds) == {"segments", "plan", "coverage"}  # the refined answer adds the coverage
+    assert set(tau.seconds) == {"segments", "passes", "plan", "coverage"}  # the refined answer adds them
     assert tau.params.tau_d == 0.1
     s.submit(Request(params=dataclasses.replace(Params(), radius=0.05)))
     assert s.wait_idle(60)

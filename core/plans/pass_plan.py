@@ -41,8 +41,9 @@ def pass_waypoints(points: np.ndarray, point_labels: np.ndarray, centres: np.nda
     labels = np.asarray(labels, dtype=np.int64)
     point_labels = np.asarray(point_labels, dtype=np.int64)
     n_segments = int(labels.max(initial=-1)) + 1
-    point_segment = np.where(point_labels >= 0, labels[np.maximum(point_labels, 0)], -1)
-    point_segment[point_labels < 0] = -1
+    point_segment = np.full(len(point_labels), -1, dtype=np.int64)
+    registered = point_labels >= 0
+    point_segment[registered] = labels[point_labels[registered]]
     by_segment = np.argsort(point_segment, kind="stable")
     bounds = np.searchsorted(point_segment[by_segment], np.arange(n_segments + 1))
     aiming = Aiming(arm, env, task, solver, ReachBound(arm))

@@ -1,6 +1,6 @@
 """Blasting plans of a segmented SLD map, all costed by one model (paper section 4).
 
-Five plans of the same posed SLDs, each visiting every one once:
+Six plans of the same posed SLDs, the first five visiting every one once:
 
 - ``boustrophedon``: one boustrophedon over all SLDs (the paper's "before");
 - ``segments_boustrophedon``: a boustrophedon per segment, isolated SLDs one by one, runs
@@ -12,7 +12,10 @@ Five plans of the same posed SLDs, each visiting every one once:
   never worse than the best of the two above;
 - ``optimised_no_segments``: the order of least cycle time with no segmentation at all, by the
   same solver with the same time limit, from its own cheapest-arc first solution: the control
-  that shows what the planner gives without segments (left out above DENSE_LIMIT SLDs).
+  that shows what the planner gives without segments (left out above DENSE_LIMIT SLDs);
+- ``segments_passes``: parallel passes over each segment spaced by the footprint (`passes`),
+  posed along them (`pass_plan`), each segment's chain in one piece, linked like (b): the one
+  plan whose waypoints are not the SLD centres (``Schedule.points``), left out without them.
 
 Every plan obeys one stream rule (``cost.stream_rule``) and is costed by ``cost.plan_cost``.
 The default plan is the segment plan of least cycle time.
@@ -39,6 +42,7 @@ from sldseg.core.plans.cost import (
     timed_cost,
 )
 from sldseg.core.plans.orders import optimised_path
+from sldseg.core.plans.passes import PassParams
 from sldseg.core.robot.joints import joint_differences
 from sldseg.core.segments.clustering import ISOLATED
 
@@ -86,6 +90,8 @@ class PlanParams:
     """A step moving some joint more than this (rad) counts as a configuration change."""
     optimiser_time_limit: float = 1.0
     """Time the routing solver may search for each optimised plan (s)."""
+    passes: PassParams = PassParams()
+    """How the pass plan (e) lays its passes."""
 
     def __post_init__(self) -> None:
         for name in ("spot_speed", "abrasive_per_metre", "acceleration_time", "configuration_change",
