@@ -32,7 +32,7 @@ from sldseg.core.clouds.orient import orient_towards
 from sldseg.core.clouds.sld import SLDs, generate_slds
 from sldseg.core.errors import SldsegError
 from sldseg.core.params import Params
-from sldseg.core.plans.coverage import CoverageReport, result_coverage
+from sldseg.core.plans.coverage import CoverageReport, facing_normals, plan_coverage
 from sldseg.core.plans.executable import Executable, executable_plan
 from sldseg.core.plans.links import LinkParams
 from sldseg.core.plans.motion import MotionParams
@@ -279,9 +279,11 @@ class Pipeline:
         seconds["plan"] = time.perf_counter() - t - seconds.get("passes", 0.0)
         report("plans", 1.0)
         coverage = None
-        if optimise:  # the final plan's coverage; the quick first answer goes without
+        if optimise:  # every plan's coverage, which chooses the default; the quick first answer goes without
             t = time.perf_counter()
-            coverage = self._coverage(plan, slds, poses, labels, report)
+            reports = plans_coverage(self.cloud, plan, slds, poses, labels, report)
+            plan = plan.with_coverage({name: r.summary() for name, r in reports.items()})
+            coverage = reports[plan.default]
             seconds["coverage"] = time.perf_counter() - t
         report("done", 1.0)
         result = Result(params=params, slds=slds, poses=poses, criteria=criteria, edges=(i, j), labels=labels,
@@ -289,9 +291,6 @@ class Pipeline:
         self._result = (result_key, result)
         return result
 
-
-    def _coverage(self, plan: Plan, slds: SLDs, poses: Poses, labels: np.ndarray, report: Progress) -> CoverageReport:
-        return plan_coverage_of(self.cloud, plan, slds, poses, labels, report)
 
     def executable(self, result: Result, progress: Progress | None = None, motion: MotionParams | None = None,
                    links: LinkParams | None = None) -> Result:
@@ -311,17 +310,23 @@ class Pipeline:
         return self._executable[1]
 
 
-def plan_coverage_of(cloud: Cloud, plan: Plan, slds: SLDs, poses: Poses, labels: np.ndarray,
-                     report: Progress) -> CoverageReport:
-    """The blast coverage of `plan`'s default over the cloud's points ``thinned(n, COVERAGE_POINTS)``."""
-    report("coverage", 0.0)
-    chosen = plan.chosen
-    waypoints = chosen.waypoints(slds.centres, slds.normals, poses.q, labels)
+def plans_coverage(cloud: Cloud, plan: Plan, slds: SLDs, poses: Poses, labels: np.ndarray,
+                   report: Progress) -> dict[str, CoverageReport]:
+    """The blast coverage of every plan of `plan` over the cloud's points ``thinned(n, COVERAGE_POINTS)``,
+    by one spot model: name → report."""
     keep = thinned(len(cloud.points), COVERAGE_POINTS)
-    normals = None if cloud.normals is None else cloud.normals[keep]
-    return result_coverage(cloud.points[keep], normals, slds.point_labels[keep], slds.centres,
-                           slds.normals, labels, poses.ok, waypoints, plan.rates,
-                           progress=lambda f: report("coverage", f))
+    points, point_labels = cloud.points[keep], slds.point_labels[keep]
+    normals = facing_normals(points, None if cloud.normals is None else cloud.normals[keep], point_labels,
+                             slds.centres, slds.normals)
+    out, names = {}, list(plan.schedules)
+    for k, name in enumerate(names):
+        report("coverage", k / len(names))
+        waypoints = plan.schedules[name].waypoints(slds.centres, slds.normals, poses.q, labels)
+        out[name] = plan_coverage(points, waypoints, point_labels, labels, poses.ok, plan.rates.radius,
+                                  plan.rates.spot_speed, plan.rates.first_disc_s, normals,
+                                  progress=lambda f, k=k: report("coverage", (k + f) / len(names)))
+    report("coverage", 1.0)
+    return out
 
 
 def executable_result(result: Result, cloud: Cloud, robot: Robot, T_world_base: np.ndarray, env: Environment,
@@ -329,24 +334,33 @@ def executable_result(result: Result, cloud: Cloud, robot: Robot, T_world_base: 
                       links: LinkParams | None = None, workers: PosePool | None = None) -> Result:
     """`result` with every plan made into a program the controller can run by the same rules
     (`executable.executable_plan`: runs split where a ``LIN`` cannot keep the planned joints, failing
-    links planned around the steel, all re-costed), the default's coverage recomputed (if it had one)
-    and the default's replay in ``executable``. ``motion`` defaults to the check at the task's
-    clearance. Reads the shared `env` only, so it may run beside the pipeline's own thread. A plan
-    without waypoints (a cloud with no SLD posed) comes back as it is, its ``executable`` None."""
+    links planned around the steel, all re-costed), every plan's coverage recomputed and the default
+    chosen again by it (if it had one), and the default's replay in ``executable``. ``motion``
+    defaults to the check at the task's clearance. Reads the shared `env` only, so it may run beside
+    the pipeline's own thread. A plan without waypoints (a cloud with no SLD posed) comes back as it
+    is, its ``executable`` None."""
     if result.executable is not None or not len(result.plan.chosen.order):  # a plan with no waypoints runs nothing
         return result
     motion = motion or MotionParams(clearance=task.clearance, sample_step=task.clearance / 2)
     report = progress or (lambda stage, fraction: None)
     t = time.perf_counter()
+    reports: dict[str, CoverageReport] = {}
+    spent = {"coverage": 0.0}
+
+    def cover(runnable: Plan) -> dict[str, dict]:  # the runnable plans' times move the dose
+        started = time.perf_counter()
+        reports.update(plans_coverage(cloud, runnable, result.slds, result.poses, result.labels, report))
+        spent["coverage"] = time.perf_counter() - started
+        return {name: r.summary() for name, r in reports.items()}
+
     plan, made = executable_plan(result.plan, result.slds.centres, result.poses.q, robot, T_world_base, env,
                                  motion=motion, links=links, workers=workers,
-                                 progress=lambda stage, f: report(f"program: {stage}", f))
-    seconds = {**result.seconds, "program": time.perf_counter() - t}
-    coverage = result.coverage
+                                 progress=lambda stage, f: report(f"program: {stage}", f),
+                                 coverage=cover if result.coverage is not None else None)
+    seconds = {**result.seconds, "program": time.perf_counter() - t - spent["coverage"]}
+    coverage = reports.get(plan.default)
     if coverage is not None:
-        t = time.perf_counter()
-        coverage = plan_coverage_of(cloud, plan, result.slds, result.poses, result.labels, report)
-        seconds["coverage"] = time.perf_counter() - t
+        seconds["coverage"] = spent["coverage"]
     report("done", 1.0)
     return replace(result, plan=plan, coverage=coverage, executable=made, seconds=seconds)
 

@@ -29,8 +29,7 @@ def dose_of_passes(points: np.ndarray, normals: np.ndarray):
     slds = generate_slds(points, normals, Params(radius=MU))
     own = slds.point_labels >= 0
     foreign = foreign_steel(points, slds.point_labels, slds.normals, PassParams().spacing_per_radius * MU / 2)
-    passes = segment_passes(points[own], slds.point_labels[own], slds.centres, slds.normals,
-                            np.arange(len(slds)), MU, foreign=foreign)
+    passes = segment_passes(points[own], slds.centres, slds.normals, np.arange(len(slds)), MU, foreign=foreign)
     centres = np.vstack([p.centres for p in passes])
     m = len(centres)
     speed = np.concatenate([np.full(len(p.centres), pass_speed(SPEED, 2 * MU, p.spacing)) for p in passes])
@@ -60,7 +59,7 @@ def test_a_flat_rectangle_gets_parallel_passes_at_the_spacing_and_the_target_dos
     assert np.mean(dose < 0.9) < 0.03 and np.median(dose) == pytest.approx(1.0, abs=0.03)
 
 
-def test_a_convex_cylinder_gets_the_target_dose_inside():
+def test_a_convex_cylinder_gets_the_target_dose_inside_within_ten_percent():
     rng = np.random.default_rng(2)
     radius, length, arc = 0.5, 0.9, math.radians(100.0)
     n = 30_000
@@ -69,10 +68,10 @@ def test_a_convex_cylinder_gets_the_target_dose_inside():
     points = radial * radius + np.c_[np.zeros(n), rng.uniform(0, length, n), np.zeros(n)]
     dose, passes = dose_of_passes(points, radial)
     inside = (np.abs(a) < arc / 2 - 0.15 / radius) & (points[:, 1] > 0.15) & (points[:, 1] < length - 0.15)
-    # Four patches (normals within 25° of each's first); their shared borders are where the dose
-    # strays most (0.89-1.10 of the target measured).
-    assert np.mean(np.abs(dose[inside] - 1.0) < 0.10) > 0.97
-    assert np.all(np.abs(dose[inside] - 1.0) < 0.12), (dose[inside].min(), dose[inside].max())
+    # Four patches (normals within 25° of each's seed), whose shared borders are where the dose strays
+    # most: 0.99-1.08 of the target measured, 98 % within 5 %.
+    assert np.all(np.abs(dose[inside] - 1.0) < 0.10), (dose[inside].min(), dose[inside].max())
+    assert np.mean(np.abs(dose[inside] - 1.0) < 0.05) > 0.95
     for p in passes:  # on the surface
         assert np.abs(np.linalg.norm(p.centres[:, [0, 2]], axis=1) - radius).max() < 0.01
 

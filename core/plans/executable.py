@@ -12,7 +12,8 @@ Three steps, each judged by the motion check (`motion`), in this order:
    at halts, the retreat) whose straight joint-linear move fails the check is replanned by
    `links.plan_links` (OMPL) and runs through its via points.
 3. **Costed by the one model.** The split schedule with its planned links is re-timed and costed
-   by `cost.timed_cost` (a planned link costs its rest-to-rest moves through its via points).
+   by `cost.timed_cost` (a planned link costs its rest-to-rest moves through its via points); the
+   default is chosen again from the runnable plans (by their coverage, when the caller gives it).
 
 The replay of the result is the checks that made it, each motion from the joints the arm really
 has (a ``LIN``'s end, a ``PTP``'s target), so it is `motion.check_program`'s replay of the program
@@ -40,7 +41,7 @@ from sldseg.core.plans.motion import (
     ptp_transition,
     reach_radii,
 )
-from sldseg.core.plans.plan import SEGMENT_PLANS, Plan, Schedule
+from sldseg.core.plans.plan import Plan, Schedule, choose_default
 from sldseg.core.robot.environment import Environment
 from sldseg.core.robot.model import Robot
 from sldseg.core.robot.pose_pool import PosePool
@@ -175,12 +176,13 @@ def _executable_job(robot: Robot, env: Environment, T_world_base: np.ndarray, sc
 
 def executable_plan(plan: Plan, centres: np.ndarray, q: np.ndarray, robot: Robot, T_world_base: np.ndarray,
                     env: Environment, *, continuous: np.ndarray | None = None, motion: MotionParams = MotionParams(),
-                    links: LinkParams | None = None, workers=None, progress: Progress | None = None
-                    ) -> tuple[Plan, Executable]:
+                    links: LinkParams | None = None, workers=None, progress: Progress | None = None,
+                    coverage: Callable[[Plan], dict[str, dict]] | None = None) -> tuple[Plan, Executable]:
     """Every schedule of `plan` made executable by the same rules (so the plan tables compare
-    programs that can all be run), the default chosen again by cycle time among the segment plans,
-    and the default's `Executable`. ``workers``: a `PosePool` for this robot and environment, which
-    makes the schedules in parallel (the same answer: link planning is seeded and counted)."""
+    programs that can all be run), the default chosen again (`plan.choose_default`: by
+    ``coverage(runnable plan)``, name → ``CoverageReport.summary()``, when given), and the default's
+    `Executable`. ``workers``: a `PosePool` for this robot and environment, which makes the schedules
+    in parallel (the same answer: link planning is seeded and counted)."""
     names = list(plan.schedules)
     if isinstance(workers, PosePool) and len(names) > 1:
         workers.check(robot, env)
@@ -199,5 +201,8 @@ def executable_plan(plan: Plan, centres: np.ndarray, q: np.ndarray, robot: Robot
                                          continuous=continuous, motion=motion, links=links, progress=step,
                                          cache=cache)
     schedules = {name: e.schedule for name, e in made.items()}
-    default = min((name for name in SEGMENT_PLANS if name in schedules), key=lambda n: schedules[n].cost.cycle_time_s)
-    return dataclasses.replace(plan, schedules=schedules, default=default), made[default]
+    default, why = choose_default(schedules)
+    runnable = dataclasses.replace(plan, schedules=schedules, default=default, why=why, coverage=None)
+    if coverage is not None:
+        runnable = runnable.with_coverage(coverage(runnable))
+    return runnable, made[runnable.default]

@@ -55,8 +55,7 @@ def pass_waypoints(points: np.ndarray, point_labels: np.ndarray, centres: np.nda
         if len(ids) == 0:
             continue
         mine = by_segment[bounds[s]:bounds[s + 1]]
-        position = np.searchsorted(ids, point_labels[mine])  # each point's SLD among the segment's
-        passes = segment_passes(points[mine], position, centres[ids], normals[ids], ids, radius, params, foreign)
+        passes = segment_passes(points[mine], centres[ids], normals[ids], ids, radius, params, foreign)
         got = _pose_chain(passes, q, aiming)
         if got is not None:
             c, n, qq, sld, spacing = got

@@ -6,7 +6,7 @@ dose 1 / (2μ v) is the mean dose of rows 2μ apart at the spot speed v). A pass
 passes over each segment instead, ``spacing`` apart measured along the surface:
 
 - **Patches.** A segment is cut into patches of SLDs whose normals lie within ``patch_angle`` of
-  their patch's first (`patches`: a breadth-first growth over SLDs within 2μ), so each patch is
+  their patch's seed (`patches`: a breadth-first growth over SLDs within 2μ), so each patch is
   close to a plane or a gently curved sheet; each is laid on its own and the segment's passes are
   chained through all of them. A pass's run past a patch's edge is cut where it would pass over
   another patch's or segment's points (within ``spacing`` / 2), so only free edges are overrun.
@@ -54,8 +54,12 @@ from sldseg.core.errors import SldsegError
 LAYOUT_POINTS = 40_000
 #: Profile bins per spacing.
 BINS_PER_SPACING = 8
+#: Patches of fewer SLDs join a neighbouring patch (`patches`).
+MIN_PATCH = 6
 #: Share of a patch's points taken to lie past a shared edge's border (`_rows`).
-SHARED_QUANTILE = 0.02
+SHARED_QUANTILE = 0.01
+#: Majority votes that straighten the borders between patches (`patches`).
+MAJORITY_SWEEPS = 3
 #: Most registered points `foreign_steel` looks at (a seeded subset of more).
 FOREIGN_POINTS = 1_000_000
 #: An edge is shared with steel whose SLD normals are within 45° of the patch's (cosine): there the
@@ -107,20 +111,22 @@ class Pass:
     """Distance to the neighbouring rows along the surface (m), at most the layout's spacing."""
 
 
-def segment_passes(points: np.ndarray, point_sld: np.ndarray, sld_centres: np.ndarray, sld_normals: np.ndarray,
-                   sld_ids: np.ndarray, radius: float, params: PassParams = PassParams(),
+def segment_passes(points: np.ndarray, sld_centres: np.ndarray, sld_normals: np.ndarray, sld_ids: np.ndarray,
+                   radius: float, params: PassParams = PassParams(),
                    foreign: Callable[..., np.ndarray] | None = None) -> list[Pass]:
     """Passes over one segment's surface, chained in boustrophedon order through its patches.
 
-    points: (n, 3) m registered to the segment's SLDs, point_sld (n,) the position (0..k-1) of each
-    one's SLD among the segment's; sld_centres, sld_normals: (k, 3), sld_ids (k,) the SLDs' ids;
+    points: (n, 3) m registered to the segment's SLDs, each laid with the patch of the SLD centre
+    nearest it (so patches meet along crisp borders: the points registered to neighbouring SLDs
+    interleave by up to μ); sld_centres, sld_normals: (k, 3), sld_ids (k,) the SLDs' ids;
     radius: μ (m). ``foreign(p, sld_ids, facing=None)``: (w,) bool, whether each position p (w, 3)
     lies within spacing / 2 of registered points of SLDs other than ``sld_ids`` (of those whose
     normal is near ``facing`` (3,), if given): the overrun is cut there, and an edge whose points
     have such steel facing the patch's way is shared; None: no other steel.
     """
     patch = patches(sld_centres, sld_normals, radius, params.patch_angle)
-    point_patch = patch[np.asarray(point_sld, dtype=np.int64)]
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    point_patch = patch[cKDTree(sld_centres).query(points)[1]] if len(points) else np.zeros(0, dtype=np.int64)
     passes = []
     for k in range(int(patch.max(initial=-1)) + 1):
         ids = np.flatnonzero(patch == k)
@@ -154,29 +160,46 @@ def foreign_steel(points: np.ndarray, point_labels: np.ndarray, sld_normals: np.
 
 
 def patches(centres: np.ndarray, normals: np.ndarray, radius: float, angle: float) -> np.ndarray:
-    """(k,) int64 patch of each SLD (centres, normals (k, 3)): grown breadth-first over SLDs within
-    2μ of each other from the lowest unassigned one, taking those whose normal lies within
-    ``angle`` (rad) of the first's."""
+    """(k,) int64 patch of each SLD (centres, normals (k, 3)), grown over SLDs within 2μ of each other.
+
+    Seeds are taken in order of how many neighbours' normals lie within ``angle`` (rad) of their own
+    (so a patch starts inside a face, not at a noisy border), each patch taking by breadth-first
+    growth the SLDs whose normal lies within ``angle`` of its seed's. Patches of fewer than
+    MIN_PATCH SLDs (scan noise, a disc across an edge) join the patch they have most neighbours in,
+    after MAJORITY_SWEEPS votes in which each SLD takes its neighbours' most common patch.
+    """
     k = len(centres)
     out = np.full(k, -1, dtype=np.int64)
     if k == 0:
         return out
     neighbours = cKDTree(centres).query_ball_point(centres, 2.0 * radius)
     cos_angle = math.cos(angle)
+    agree = np.array([np.count_nonzero(normals[n] @ normals[i] >= cos_angle) for i, n in enumerate(neighbours)])
     label = 0
-    for first in range(k):
-        if out[first] >= 0:
+    for seed in np.argsort(-agree, kind="stable"):
+        if out[seed] >= 0:
             continue
-        out[first] = label
-        queue = [first]
+        out[seed] = label
+        queue = [int(seed)]
         while queue:
             current = queue.pop()
             for j in neighbours[current]:
-                if out[j] < 0 and normals[j] @ normals[first] >= cos_angle:
+                if out[j] < 0 and normals[j] @ normals[seed] >= cos_angle:
                     out[j] = label
                     queue.append(j)
         label += 1
-    return out
+    # Normals near the threshold interleave two patches' SLDs along their border: a few majority
+    # votes over each SLD's neighbours make the border a line.
+    for _ in range(MAJORITY_SWEEPS):
+        out = np.array([np.bincount(out[n]).argmax() for n in neighbours], dtype=np.int64)
+    sizes = np.bincount(out, minlength=label)
+    for small in np.flatnonzero((sizes > 0) & (sizes < MIN_PATCH)):
+        members = np.flatnonzero(out == small)
+        around = np.concatenate([out[neighbours[i]] for i in members])
+        around = around[(around != small) & (sizes[around] >= MIN_PATCH)]
+        if len(around):
+            out[members] = np.bincount(around).argmax()
+    return np.unique(out, return_inverse=True)[1].astype(np.int64)
 
 
 def layout_passes(points: np.ndarray, sld_centres: np.ndarray, sld_normals: np.ndarray, sld_ids: np.ndarray,
@@ -292,8 +315,8 @@ def _rows(rel: np.ndarray, along: np.ndarray, across: np.ndarray, up: np.ndarray
     width = float(knots_s[-1])
     # Inset (in row spacings) at each edge: none at a free edge, half at one shared with other steel.
     inset = [0.5 if shared(v <= spacing / 4) else 0.0, 0.5 if shared(v >= width - spacing / 4) else 0.0]
-    # Points of two patches interleave along a shared edge (each SLD's lie within μ of its seed): its
-    # border is taken where the patch's points thin to half, about the 2 % quantile.
+    # A shared edge's border is the patch's Voronoi border (a line), but a few points of an SLD
+    # whose neighbours across it are sparse reach past it: it is taken at the 1 % quantile.
     lo = float(np.quantile(v, SHARED_QUANTILE)) if inset[0] else 0.0
     hi = float(np.quantile(v, 1.0 - SHARED_QUANTILE)) if inset[1] else width
     span = max(hi - lo, 0.0)

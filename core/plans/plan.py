@@ -18,11 +18,13 @@ Six plans of the same posed SLDs, the first five visiting every one once:
   plan whose waypoints are not the SLD centres (``Schedule.points``), left out without them.
 
 Every plan obeys one stream rule (``cost.stream_rule``) and is costed by ``cost.plan_cost``.
-The default plan is the segment plan of least cycle time.
+The default plan is chosen by `choose_default`: once the coverage is known, the fastest plan that
+puts ON_TARGET of the maintained area on target.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 
@@ -54,8 +56,12 @@ PLAN_NAMES = ("boustrophedon", "segments_boustrophedon", "segments_graph_walk", 
               "optimised_no_segments", "segments_passes")
 #: The plans whose waypoints are the SLDs' centres (each posed SLD once); the pass plan's are its own.
 SLD_PLANS = PLAN_NAMES[:-1]
-#: The plans that use the segmentation; the default is the best of these.
+#: The plans that use the segmentation; the default is the fastest of these until coverage is known.
 SEGMENT_PLANS = ("segments_boustrophedon", "segments_graph_walk", "segments_optimised")
+#: The plans the exported default is chosen from once their coverage is known (`choose_default`).
+DEFAULT_CANDIDATES = (*SEGMENT_PLANS, "segments_passes")
+#: Least share of the maintained area on target (0.9-2x the target dose) of the default, if any plan reaches it.
+ON_TARGET = 0.9
 PLAN_TITLES = {
     "boustrophedon": "(a) boustrophedon, all SLDs",
     "segments_boustrophedon": "(b) segments, boustrophedon each",
@@ -207,6 +213,16 @@ class Plan:
     """What the plans were costed with."""
     optimised: bool
     """Whether the routing solver's plans were asked for (they take a second or two)."""
+    coverage: dict[str, dict] | None = field(default=None, repr=False)
+    """Each plan's blast coverage (``CoverageReport.summary()``), when it was computed (`with_coverage`)."""
+    why: str = ""
+    """Why ``default`` is the one exported (`choose_default`)."""
+
+    def with_coverage(self, coverage: dict[str, dict]) -> Plan:
+        """These plans with their coverage summaries (name → ``CoverageReport.summary()``) and the
+        default chosen by them (`choose_default`)."""
+        default, why = choose_default(self.schedules, coverage)
+        return dataclasses.replace(self, coverage=dict(coverage), default=default, why=why)
 
     @property
     def chosen(self) -> Schedule:
@@ -341,9 +357,29 @@ def plan_blasting(centres: np.ndarray, normals: np.ndarray, q: np.ndarray, label
             path = optimised_path(step(posed), initial=initial, time_limit=budget, cancelled=cancelled)
             schedules["optimised_no_segments"] = make("optimised_no_segments", posed[path])
     schedules = {name: schedules[name] for name in PLAN_NAMES if name in schedules}
-    default = min((name for name in SEGMENT_PLANS if name in schedules),
-                  key=lambda name: schedules[name].cost.cycle_time_s)
-    return Plan(schedules=schedules, default=default, labels=labels, rates=rates, optimised=optimise)
+    default, why = choose_default(schedules)
+    return Plan(schedules=schedules, default=default, labels=labels, rates=rates, optimised=optimise, why=why)
+
+
+def choose_default(schedules: dict[str, Schedule], coverage: dict[str, dict] | None = None) -> tuple[str, str]:
+    """The plan to export and why: of the segment plans and the pass plan, the fastest that puts at
+    least ON_TARGET of the maintained area on target; if none does, the one with most on target
+    (the dose is what blasting is for; time breaks ties). Without ``coverage`` (name →
+    ``CoverageReport.summary()``; a τ change's first answer) the fastest segment plan."""
+    time = {name: s.cost.cycle_time_s for name, s in schedules.items()}
+    if not coverage:
+        name = min((n for n in SEGMENT_PLANS if n in schedules), key=time.__getitem__)
+        return name, "the fastest segment plan (coverage not yet computed)"
+    candidates = [n for n in DEFAULT_CANDIDATES if n in schedules and n in coverage]
+    share = {n: float(coverage[n]["share_ok"]) for n in candidates}
+    good = [n for n in candidates if share[n] >= ON_TARGET]
+    if good:
+        name = min(good, key=time.__getitem__)
+        return name, (f"the fastest plan with at least {ON_TARGET:.0%} of the maintained area on target "
+                      f"({share[name]:.0%}, {time[name] / 60:.1f} min)")
+    name = min(candidates, key=lambda n: (-share[n], time[n]))
+    return name, (f"no plan puts {ON_TARGET:.0%} of the maintained area on target: the one with most "
+                  f"({share[name]:.0%}, {time[name] / 60:.1f} min)")
 
 
 def schedule(name: str, order: np.ndarray, centres: np.ndarray, normals: np.ndarray, q: np.ndarray, params: Params,

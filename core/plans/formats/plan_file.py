@@ -44,6 +44,8 @@ if TYPE_CHECKING:  # the readers of plan files need none of the planning behind 
 PLAN_FORMAT = "sldseg-plan"
 PLAN_VERSION = 3
 PLAN_FILE, WAYPOINTS_FILE = "plan.json", "waypoints.csv"
+#: The coverage figures ``metrics.plans`` gives each plan beside its cost.
+COVERAGE_SHARES = ("maintained_area_m2", "share_ok", "share_under", "share_over", "dose_median", "overspray")
 REQUIRED_KEYS = ("format", "version", "n_points", "n_slds", "n_with_pose", "n_segments", "n_isolated",
                  "params", "robot", "runs", "baseline_order", "metrics")
 CSV_COLUMNS = ("step", "run", "segment", "sld_id", "x", "y", "z", "nx", "ny", "nz",
@@ -101,19 +103,20 @@ def plan_document(plan: Plan, ctx: PlanContext, created: datetime | None = None,
     via points of every link planned around the steel, and ``motion_check``, what its replay found.
     """
     chosen = plan.chosen
-    time_of = dict(zip(chosen.order.tolist(), chosen.t_s.tolist()))
+    w = chosen.waypoints(ctx.centres, ctx.normals, ctx.q, plan.labels)
+    segment_kind = "segment" if chosen.points is None else "pass"  # a pass plan's ids: the SLD each is nearest
     runs = [
         {
             "run": k,
-            "kind": "isolated" if run.segment == ISOLATED else "segment",
-            "segment": int(run.segment),
-            "sld_ids": run.sld_ids.tolist(),
-            "centres": ctx.centres[run.sld_ids].tolist(),
-            "normals": ctx.normals[run.sld_ids].tolist(),
-            "q": ctx.q[run.sld_ids].tolist(),
-            "t_s": [time_of[i] for i in run.sld_ids.tolist()],
+            "kind": "isolated" if w.segment[sl.start] == ISOLATED else segment_kind,
+            "segment": int(w.segment[sl.start]),
+            "sld_ids": w.sld_id[sl].tolist(),
+            "centres": w.centres[sl].tolist(),
+            "normals": w.normals[sl].tolist(),
+            "q": w.q[sl].tolist(),
+            "t_s": w.t_s[sl].tolist(),
         }
-        for k, run in enumerate(plan.runs)
+        for k, sl in enumerate(w.run_slices())
     ]
     rates = plan.rates
     posed = np.isfinite(ctx.q).all(axis=1)
@@ -173,13 +176,22 @@ def utc_timestamp(moment: datetime) -> str:
 def plan_metrics(plan: Plan) -> dict:
     """Every plan's cost as the plan file records it: ``default``, ``plans`` (name → numbers),
     the paper-style ``before`` (a) and ``after`` (the default), and ``optimised``."""
+    coverage = plan.coverage or {}
     return {
         "default": plan.default,
-        "plans": {name: metrics_document(s.cost) for name, s in plan.schedules.items()},
+        "why": plan.why,
+        "plans": {name: metrics_document(s.cost) | ({"coverage": coverage_shares(coverage[name])}
+                                                     if name in coverage else {})
+                  for name, s in plan.schedules.items()},
         "before": metrics_document(plan.before),
         "after": metrics_document(plan.after),
         "optimised": plan.optimised,
     }
+
+
+def coverage_shares(summary: dict) -> dict:
+    """What ``metrics.plans`` records of a plan's coverage (``CoverageReport.summary()``)."""
+    return {key: summary[key] for key in COVERAGE_SHARES if key in summary}
 
 
 def metrics_document(c: PlanCost) -> dict:

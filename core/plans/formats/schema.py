@@ -3,8 +3,8 @@
 
 Combinators (``integer``, ``number``, ``vector``, ``array``, ``record`` ...) build the layout of
 ``plan.json`` in ``plan_schema``; what a layout cannot say (joint limits read from the plan itself,
-equal lengths within a run, times that increase, SLD ids in range and unique) is checked by
-``check_plan`` in code. ``check_tree`` runs first: without recursion it bounds the nesting and
+equal lengths within a run, times that increase, SLD ids in range, and unique outside pass runs) is
+checked by ``check_plan`` in code. ``check_tree`` runs first: without recursion it bounds the nesting and
 finds any non-finite number anywhere, so no later check recurses deeper than the layout.
 """
 
@@ -201,7 +201,10 @@ def metrics_schema() -> Check:
     return record({"cycle_time_s": amount, "stream_on_travel_m": amount, "stream_off_travel_m": amount,
                    "halts": count, "runs": count, "joint_blasting_rad": per_joint, "joint_linking_rad": per_joint,
                    "joint_travel_total_rad": amount, "configuration_changes": count, "blasting_time_s": amount,
-                   "linking_time_s": amount, "halt_time_s": amount, "abrasive_kg": amount})
+                   "linking_time_s": amount, "halt_time_s": amount, "abrasive_kg": amount},
+                  {"coverage": record({}, {"maintained_area_m2": amount, "share_ok": number(0, 1),
+                                           "share_under": number(0, 1), "share_over": number(0, 1),
+                                           "dose_median": amount, "overspray": number(0, 1)})})
 
 
 def robot_schema() -> Check:
@@ -220,7 +223,7 @@ LEAST_RATE = 1e-6
 
 def run_schema(lower: list[float], upper: list[float]) -> Check:
     """One run of the plan; its poses within the joint limits ``lower``/``upper``."""
-    return record({"run": integer(0, MAX_COUNT), "kind": string(("segment", "isolated")),
+    return record({"run": integer(0, MAX_COUNT), "kind": string(("segment", "isolated", "pass")),
                    "segment": integer(-1, MAX_COUNT), "sld_ids": array(integer(0, MAX_COUNT)),
                    "centres": array(vector(3)), "normals": array(vector(3)),
                    "q": array(bounded_vector(lower, upper, LIMIT_TOLERANCE)), "t_s": array(number(0))})
@@ -235,7 +238,7 @@ def plan_schema(lower: list[float], upper: list[float]) -> Check:
                     "velocity_limit_rad_s": vector(N_JOINTS, LEAST_RATE),
                     "acceleration_limit_rad_s2": vector(N_JOINTS, LEAST_RATE)})
     metrics = record({"default": string(), "plans": mapping(metrics_schema()), "before": metrics_schema(),
-                      "after": metrics_schema()}, {"optimised": boolean()})
+                      "after": metrics_schema()}, {"optimised": boolean(), "why": string()})
     return record(
         {"format": string(), "version": integer(), "n_points": count, "n_slds": count, "n_with_pose": count,
          "n_segments": count, "n_isolated": count, "params": record({}), "robot": robot_schema(),
@@ -314,6 +317,8 @@ def _check_runs(runs: list[dict], n_slds: int) -> None:
         for j, sld in enumerate(run["sld_ids"]):
             if sld >= n_slds:
                 raise SchemaError(at(at(where, "sld_ids"), j), f"SLD {sld} beyond n_slds {n_slds}")
+            if run["kind"] == "pass":  # a pass's waypoints name the SLD each is nearest: many may share one
+                continue
             if sld in seen:
                 raise SchemaError(at(at(where, "sld_ids"), j), f"SLD {sld} appears twice in the plan")
             seen.add(sld)
