@@ -66,7 +66,14 @@ def test_plan_writes_a_valid_plan_and_prints_both_tables(tmp_path, capsys):
         assert m["joint_travel_total_rad"] == pytest.approx(sum(m["joint_blasting_rad"]) + sum(m["joint_linking_rad"]))
     assert doc["metrics"]["after"]["cycle_time_s"] <= doc["metrics"]["before"]["cycle_time_s"]
     assert "(c) segments, optimised order" in text and "(d) no segments, optimised order" in text
-    assert (out / "waypoints.csv").read_text().count("\n") == doc["n_with_pose"] + 1
+    assert (out / "waypoints.csv").read_text().count("\n") == sum(len(r["sld_ids"]) for r in doc["runs"]) + 1
+    # The default follows its rule from the file's own numbers: the fastest plan with 90 % on target.
+    plans, default = doc["metrics"]["plans"], doc["metrics"]["default"]
+    good = [n for n, m in plans.items() if n != "boustrophedon" and n != "optimised_no_segments"
+            and m["coverage"]["share_ok"] >= 0.9]
+    assert good and default == min(good, key=lambda n: plans[n]["cycle_time_s"]), (default, good)
+    assert doc["coverage"]["share_ok"] == pytest.approx(plans[default]["coverage"]["share_ok"])
+    assert "the fastest plan with at least 90% of the maintained area on target" in doc["metrics"]["why"]
 
 
 def test_a_cloud_with_no_sld_plans_nothing_and_exports_nothing(tmp_path, capsys):

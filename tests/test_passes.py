@@ -119,8 +119,9 @@ def test_the_pass_plan_is_costed_and_covered_by_the_same_models_as_the_others(ch
         summaries[name] = result_coverage(cloud.points, cloud.normals, r.slds.point_labels, r.slds.centres,
                                           r.slds.normals, r.labels, r.poses.ok, w, r.plan.rates).summary()
     c, e = summaries["segments_optimised"], summaries["segments_passes"]
-    # Measured on the channel: (c) 70 % on target, 28 % over 2x, median 1.86x; (e) 94 %, 3 %, 1.16x.
-    assert e["share_ok"] >= 0.9 and e["share_over"] < 0.1 and e["share_under"] <= 0.04
+    # Measured on the channel: (c) 70 % on target, 27 % over 2x, median 1.85x; (e) 94 %, 1 %, 1.21x,
+    # and 5 % under: the three small segments beside the web (20-40 % of theirs under 0.9x).
+    assert e["share_ok"] >= 0.9 and e["share_over"] < 0.05 and e["share_under"] <= 0.06
     assert 0.9 <= e["dose_median"] <= 1.3 < c["dose_median"]
     plans = r.plan.schedules
     assert plans["segments_passes"].cost.abrasive_kg < plans["segments_optimised"].cost.abrasive_kg

@@ -11,6 +11,7 @@ import pytest
 from sldseg.core.clouds.cloud import load_cloud
 from sldseg.core.params import Params
 from sldseg.core.pipeline import Pipeline
+from sldseg.core.plans.plan import SLD_PLANS
 from sldseg.core.robot.model import Robot, base_pose
 from sldseg.core.robot.placement import sidecar_base
 from sldseg.core.segments.clustering import NO_POSE
@@ -74,8 +75,13 @@ def test_the_partition_test_runs_once_per_pose_set_and_only_when_asked(panel, pi
 def test_labels_and_plan_agree_with_poses(pipeline):
     result = pipeline.run(Params())
     assert ((result.labels == NO_POSE) == ~result.poses.ok).all()
-    blasted = np.sort(np.concatenate([r.sld_ids for r in result.plan.runs]))
-    assert np.array_equal(blasted, np.flatnonzero(result.poses.ok))
+    for name in SLD_PLANS:  # each visits every posed SLD once
+        assert np.array_equal(np.sort(result.plan.schedules[name].order), np.flatnonzero(result.poses.ok)), name
+    # The exported plan (the pass plan, here) passes within μ of every posed SLD, over its own segment.
+    w = result.plan.chosen.waypoints(result.slds.centres, result.slds.normals, result.poses.q, result.labels)
+    for k in np.flatnonzero(result.poses.ok):
+        mine = w.segment == result.labels[k]
+        assert np.linalg.norm(w.centres[mine] - result.slds.centres[k], axis=1).min() <= result.params.radius, k
 
 
 # ----------------------------------------------------------------- clouds without normals

@@ -13,10 +13,13 @@ an SLD no posed waypoint of its segment comes within μ of is blasted on its own
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 
 import numpy as np
+from scipy.spatial import cKDTree
 
+from sldseg.core.clouds.cloud import thinned
 from sldseg.core.plans.passes import PassParams, foreign_steel, pass_speed, segment_passes
 from sldseg.core.plans.plan import PathPoints
 from sldseg.core.robot.aims import Aiming, ReachBound
@@ -24,6 +27,17 @@ from sldseg.core.robot.environment import Environment
 from sldseg.core.robot.placed import PlacedRobot
 from sldseg.core.robot.pose_types import SolverParams
 from sldseg.core.robot.task import TaskParams
+
+#: Most registered points `balanced_speeds` replays the dose at (a seeded subset of more).
+BALANCE_POINTS = 200_000
+#: Largest factor one sweep of `balanced_speeds` changes a waypoint's speed by.
+BALANCE_STEP = 1.5
+#: `balanced_speeds` brings this quantile of the dose near each waypoint to this × the target: a median
+#: of 1.15x keeps the spread of a folded surface's dose inside the on-target window 0.9-2x (a median
+#: aimed at 1.0 left 7-10 % of the channel and the corrugated sheet under 0.9x, its 20 % quantile 5-7 %).
+BALANCE_AIM = 1.15
+#: ... and never speeds a waypoint up so far that the lowest tenth of the dose near it falls below this.
+BALANCE_FLOOR = 0.95
 
 
 def pass_waypoints(points: np.ndarray, point_labels: np.ndarray, centres: np.ndarray, normals: np.ndarray,
@@ -65,7 +79,59 @@ def pass_waypoints(points: np.ndarray, point_labels: np.ndarray, centres: np.nda
             offset += len(c)
         if progress is not None:
             progress((s + 1) / n_segments)
-    return PathPoints.concatenate(parts), chains
+    points_out = PathPoints.concatenate(parts)
+    if len(points_out) and params.balance_sweeps:
+        points_out = balanced_speeds(points_out, chains, points, point_labels, normals, labels, radius, spot_speed,
+                                     params.balance_sweeps)
+    return points_out, chains
+
+
+def balanced_speeds(path: PathPoints, chains: list[np.ndarray], points: np.ndarray, point_labels: np.ndarray,
+                    sld_normals: np.ndarray, labels: np.ndarray, radius: float, spot_speed: float,
+                    sweeps: int) -> PathPoints:
+    """``path`` with its spot speeds scaled so the dose on each segment's own steel is the target.
+
+    A footprint spreads across folds and onto neighbouring patches, so passes laid for their own
+    patch alone put 1.3-1.8x the target on a corrugated sheet's facets (their own share is 1.0-1.1x).
+    Each sweep replays every chain as one stream-on run (`coverage.blast_dose`, σ = μ) over the
+    segments' registered points (at most BALANCE_POINTS of them, their SLDs' normals for the facing
+    test) and scales each waypoint's speed by the median dose of the points of its segment within μ
+    of it over BALANCE_AIM × the target (by at most BALANCE_STEP either way; none near: unchanged),
+    since the dose is time per area. The plan's own costing and coverage then judge the result like any other plan's.
+    """
+    from sldseg.core.plans.coverage import blast_dose, target_dose  # the numba kernels load only when asked
+    from sldseg.core.plans.waypoints import Waypoints
+
+    point_labels = np.asarray(point_labels, dtype=np.int64)
+    mine = np.flatnonzero(point_labels >= 0)
+    mine = mine[labels[point_labels[mine]] >= 0]
+    mine = mine[thinned(len(mine), BALANCE_POINTS)]
+    if len(mine) == 0:
+        return path
+    pts, nrm, seg = points[mine], sld_normals[point_labels[mine]], labels[point_labels[mine]]
+    order = np.concatenate(chains)
+    first = np.zeros(len(order), dtype=bool)
+    first[np.cumsum([0, *[len(c) for c in chains[:-1]]])] = True
+    first_disc_s = 2.0 * radius / spot_speed
+    target = target_dose(radius, spot_speed)
+    near = cKDTree(path.centres).query_ball_point(pts, radius)
+    speed = path.speed.copy()
+    for _ in range(sweeps):
+        step = np.linalg.norm(np.diff(path.centres[order], axis=0), axis=1) / speed[order[1:]]
+        dt = np.where(first[1:], first_disc_s, step)
+        t = first_disc_s + np.concatenate([[0.0], np.cumsum(dt)])
+        w = Waypoints(q=path.q[order], t_s=t, stream_on=~first, run=np.cumsum(first) - 1, segment=path.segment[order],
+                      sld_id=path.sld_id[order], centres=path.centres[order], normals=path.normals[order])
+        ratio = blast_dose(pts, w, radius, first_disc_s, nrm) / target
+        gathered = [[] for _ in range(len(path))]
+        for k, hits in enumerate(near):
+            for h in hits:
+                if path.segment[h] == seg[k]:
+                    gathered[h].append(ratio[k])
+        scale = np.array([min(np.quantile(g, 0.5) / BALANCE_AIM, np.quantile(g, 0.1) / BALANCE_FLOOR) if g else 1.0
+                          for g in gathered])
+        speed *= np.clip(scale, 1.0 / BALANCE_STEP, BALANCE_STEP)
+    return dataclasses.replace(path, speed=speed)
 
 
 def _pose_chain(passes, sld_q: np.ndarray, aiming: Aiming):

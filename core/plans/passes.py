@@ -54,6 +54,9 @@ from sldseg.core.errors import SldsegError
 LAYOUT_POINTS = 40_000
 #: Profile bins per spacing.
 BINS_PER_SPACING = 8
+#: Inset (in row spacings) of the outermost row at an edge folded onto other steel (normals more than
+#: 45° apart), whose passes' spray reaches across the fold.
+FOLD_INSET = 0.25
 #: Patches of fewer SLDs join a neighbouring patch (`patches`).
 MIN_PATCH = 6
 #: Share of a patch's points taken to lie past a shared edge's border (`_rows`).
@@ -85,7 +88,10 @@ class PassParams:
     gap_per_radius: float = 1.0
     """A gap in a row wider than this / μ splits it into two passes."""
     patch_angle: float = math.radians(25.0)
-    """Largest angle between a patch's SLD normals and its first's (rad)."""
+    """Largest angle between a patch's SLD normals and its seed's (rad)."""
+    balance_sweeps: int = 3
+    """Sweeps of `pass_plan.balanced_speeds`, which scale the speeds so the dose that spreads from
+    neighbouring passes is counted; 0 keeps each pass's speed from its row spacing alone."""
 
     def __post_init__(self) -> None:
         for name in ("spacing_per_radius", "step_per_radius", "gap_per_radius"):
@@ -93,6 +99,8 @@ class PassParams:
                 raise PassError(f"{name} must be positive, got {getattr(self, name)!r}")
         if not (math.isfinite(self.overrun_per_radius) and self.overrun_per_radius >= 0):
             raise PassError(f"overrun_per_radius must be at least 0, got {self.overrun_per_radius!r}")
+        if not (isinstance(self.balance_sweeps, int) and 0 <= self.balance_sweeps <= 10):
+            raise PassError(f"balance_sweeps must be an integer in 0..10, got {self.balance_sweeps!r}")
 
 
 @dataclass(frozen=True)
@@ -227,14 +235,16 @@ def layout_passes(points: np.ndarray, sld_centres: np.ndarray, sld_normals: np.n
     origin = points.mean(axis=0)
     rel = points - origin
     axes = _principal_axes(rel, sld_normals)
-    def shared(near_edge: np.ndarray) -> bool:
+    def inset(near_edge: np.ndarray) -> float:
         if foreign is None or not near_edge.any():
-            return False
+            return 0.0
         edge = points[near_edge]
         sample = edge[np.linspace(0, len(edge) - 1, min(len(edge), 16)).astype(np.int64)]
-        return bool(foreign(sample, axes[2]).mean() > 0.5)
+        if foreign(sample, axes[2]).mean() > 0.5:
+            return 0.5
+        return FOLD_INSET if foreign(sample).mean() > 0.5 else 0.0
 
-    layouts = [_rows(rel, axes[along], axes[1 - along], axes[2], spacing, step, overrun, gap, shared)
+    layouts = [_rows(rel, axes[along], axes[1 - along], axes[2], spacing, step, overrun, gap, inset)
                for along in (0, 1)]
     rows = min(layouts, key=lambda r: (len(r), sum(_length(p) for p, *_ in r)))
     tree = cKDTree(points)
@@ -305,7 +315,7 @@ def _principal_axes(rel: np.ndarray, sld_normals: np.ndarray) -> np.ndarray:
 
 
 def _rows(rel: np.ndarray, along: np.ndarray, across: np.ndarray, up: np.ndarray, spacing: float, step: float,
-          overrun: float, gap: float, shared: Callable[[np.ndarray], bool]
+          overrun: float, gap: float, edge_inset: Callable[[np.ndarray], float]
           ) -> list[tuple[np.ndarray, np.ndarray, int, float]]:
     """The passes of one direction as (positions (k, 3) relative to the points' mean, (k,) bool
     which are overrun past the points, row, the rows' spacing (m))."""
@@ -314,11 +324,11 @@ def _rows(rel: np.ndarray, along: np.ndarray, across: np.ndarray, up: np.ndarray
     v = np.interp(c, knots_c, knots_s)
     width = float(knots_s[-1])
     # Inset (in row spacings) at each edge: none at a free edge, half at one shared with other steel.
-    inset = [0.5 if shared(v <= spacing / 4) else 0.0, 0.5 if shared(v >= width - spacing / 4) else 0.0]
+    inset = [edge_inset(v <= spacing / 4), edge_inset(v >= width - spacing / 4)]
     # A shared edge's border is the patch's Voronoi border (a line), but a few points of an SLD
     # whose neighbours across it are sparse reach past it: it is taken at the 1 % quantile.
-    lo = float(np.quantile(v, SHARED_QUANTILE)) if inset[0] else 0.0
-    hi = float(np.quantile(v, 1.0 - SHARED_QUANTILE)) if inset[1] else width
+    lo = float(np.quantile(v, SHARED_QUANTILE)) if inset[0] == 0.5 else 0.0
+    hi = float(np.quantile(v, 1.0 - SHARED_QUANTILE)) if inset[1] == 0.5 else width
     span = max(hi - lo, 0.0)
     n_rows = max(int(math.ceil(span / spacing - sum(inset) - 1e-9)) + 1, 1)
     intervals = n_rows - 1 + sum(inset)
