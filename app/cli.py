@@ -78,6 +78,10 @@ def add_graph_arguments(parser: argparse.ArgumentParser) -> None:
                         help="largest joint differences, degrees (default 9 10 13 20 20 120)")
     parser.add_argument("--combine", nargs="+", default=list(d.combine), choices=GRAPH_NAMES,
                         help="graphs intersected into the combined graph (default d p q, equation 20)")
+    parser.add_argument("--dose", type=float, default=d.dose, metavar="X",
+                        help="target blast dose as a multiple of 1/(2μv), the dose of rows 2μ apart at the spot "
+                             "speed: the coverage judges every plan by it, the pass plan's speeds follow it "
+                             f"(default {d.dose:g})")
 
 
 def params_from_args(args: argparse.Namespace) -> Params:
@@ -85,7 +89,8 @@ def params_from_args(args: argparse.Namespace) -> Params:
     kwargs = dict(radius=args.radius, n_min=args.n_min, min_planarity=args.min_planarity, seed=args.seed)
     if hasattr(args, "tau_d"):
         kwargs.update(tau_theta=math.radians(args.tau_theta), tau_d=args.tau_d, tau_p=args.tau_p,
-                      tau_q=tuple(math.radians(t) for t in args.tau_q), combine=tuple(args.combine))
+                      tau_q=tuple(math.radians(t) for t in args.tau_q), combine=tuple(args.combine),
+                      dose=args.dose)
     try:
         return Params(**kwargs)
     except ParamsError as exc:

@@ -59,6 +59,29 @@ def height_legend(points: np.ndarray) -> str:
     return f"**Height** 🟦 {points[:, 2].min():.2f} m → 🟨 {points[:, 2].max():.2f} m"
 
 
+def neutral_colors(points: np.ndarray) -> np.ndarray:
+    """(n, 3) uint8 light greys, a little lighter higher up (so the shape reads), for a cloud under
+    coloured discs and passes: the first view's colouring."""
+    z = points[:, 2]
+    t = (z - z.min()) / max(float(np.ptp(z)), 1e-9) if len(z) else z
+    return np.repeat((150 + 65 * t).astype(np.uint8)[:, None], 3, axis=1)
+
+
+NEUTRAL_LEGEND = "**Neutral grey**, lighter higher up: the discs and the blast paths carry the colours"
+
+
+def path_colors(w: Waypoints) -> np.ndarray:
+    """(a, 2, 3) uint8 colour of each stream-on move of `path_segments`: its segment's disc colour
+    darkened (so a pass shows over its discs), BLAST_RGB for isolated SLDs'."""
+    if len(w.centres) < 2:
+        return np.zeros((0, 2, 3), dtype=np.uint8)
+    segment = np.asarray(w.segment)[1:][np.asarray(w.stream_on)[1:]]
+    palette = (segment_palette(int(segment.max(initial=-1)) + 1) * 0.6).astype(np.uint8)
+    out = np.tile(np.array(BLAST_RGB, dtype=np.uint8), (len(segment), 1))
+    out[segment >= 0] = palette[segment[segment >= 0]]
+    return np.repeat(out[:, None], 2, axis=1)
+
+
 def failure_summary(status: np.ndarray) -> str:
     """"" if every SLD has a pose, else e.g. "; 45 without: 26 environment collision, 19 joint limits"."""
     counts = np.bincount(np.asarray(status, dtype=np.int64), minlength=len(STATUS_NAMES))

@@ -27,6 +27,8 @@ class ParamsError(SldsegError):
 #: Least SLD radius μ (m): a millimetre disc holds no blast spot, and a finer μ makes voxel grids
 #: no memory holds (1e-9 m tried 16.5 GiB).
 MIN_RADIUS = 1e-3
+#: Range of the target dose, as multiples of the nominal 1 / (2μ v).
+MIN_DOSE, MAX_DOSE = 0.25, 4.0
 #: Most seed attempts per voxel (the paper's method needs a few; 10**6 tried 9.9 GiB).
 MAX_SEED_ATTEMPTS = 1000
 
@@ -74,6 +76,9 @@ class Params:
     """Seed points tried in one voxel before it is left without an SLD."""
     seed: int = 0
     """Seed of the random choice of seed points: same input and seed give the same SLDs."""
+    dose: float = 1.0
+    """Target blast dose, as a multiple of the nominal 1 / (2μ v) (the mean dose of rows 2μ apart at
+    the spot speed v): the coverage judges every plan against it and the pass plan's speeds follow it."""
 
     # Derived, not set by callers.
     voxel_size: float = field(init=False)
@@ -118,6 +123,10 @@ class Params:
                               f"per voxel and attempt), got {self.seed_attempts!r}")
         if not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
             raise ParamsError(f"seed must be a non-negative integer, got {self.seed!r}")
+        check_positive("dose", self.dose)
+        if not MIN_DOSE <= self.dose <= MAX_DOSE:
+            raise ParamsError(f"dose is a multiple of the nominal target, from {MIN_DOSE} to {MAX_DOSE}, "
+                              f"got {self.dose!r}")
         object.__setattr__(self, "voxel_size", self.radius / math.sqrt(3.0))
 
     @property

@@ -269,9 +269,10 @@ class Pipeline:
         if optimise:  # the pass plan poses every waypoint: with the slower plans, not the quick answer
             report("passes", 0.0)
             passes = pass_waypoints(self.cloud.points, slds.point_labels, slds.centres, slds.normals, poses.q, labels,
-                                    params.radius, self.plan_params.spot_speed, self.robot.at(self.T_world_base),
-                                    self.environment, self.task, self.solver, self.plan_params.passes,
-                                    progress=lambda f: report("passes", f))
+                                    params.radius, self.plan_params.rates(params.radius, self.robot.velocity_limit,
+                                                                          params.dose),
+                                    self.robot.at(self.T_world_base), self.environment, self.task, self.solver,
+                                    self.plan_params.passes, progress=lambda f: report("passes", f))
             seconds["passes"] = time.perf_counter() - t
         plan = plan_blasting(slds.centres, slds.normals, poses.q, labels, params, self.robot.velocity_limit,
                              self.plan_params, edges=(i, j), optimise=optimise, cancelled=cancelled, blocked=blocked,
@@ -324,7 +325,8 @@ def plans_coverage(cloud: Cloud, plan: Plan, slds: SLDs, poses: Poses, labels: n
         waypoints = plan.schedules[name].waypoints(slds.centres, slds.normals, poses.q, labels)
         out[name] = plan_coverage(points, waypoints, point_labels, labels, poses.ok, plan.rates.radius,
                                   plan.rates.spot_speed, plan.rates.first_disc_s, normals,
-                                  progress=lambda f, k=k: report("coverage", (k + f) / len(names)))
+                                  progress=lambda f, k=k: report("coverage", (k + f) / len(names)),
+                                  target=plan.rates.target)
     report("coverage", 1.0)
     return out
 

@@ -5,8 +5,9 @@ on the three demo scenes and both real scans, by one cost model and one coverage
 
 Each cloud is planned as `scripts/paper_tables.py` plans it (Table 1, default task and rates, the
 same bases), at the plan stage (before the plans are made runnable). The control (e') is the same
-pass planner with rows μ apart, about the SLD centres' spacing, at the spot speed: it shows how much
-of (e)'s gain is the spacing and how much the passes. "Least" is the maintained area × the target
+pass planner with rows μ apart, about the SLD centres' spacing (its speeds balanced to the same dose
+like (e)'s): it shows how much of (e)'s gain is the spacing and how much the passes. ★: the exported
+default. "Least" is the maintained area × the target
 dose 1 / (2μ v): the stream-on time any plan needs to put the mean dose on target. Prints Markdown.
 """
 
@@ -35,7 +36,7 @@ def rows(path, base) -> list[str]:
     for passes, plans in ((PassParams(), None), (CONTROL, ("segments_passes",))):
         pipeline = Pipeline(cloud, Robot.default(), T, plan_params=PlanParams(passes=passes))
         r = pipeline.run(Params())
-        for name in plans or (r.plan.default, "segments_passes"):
+        for name in plans or ("segments_optimised", "segments_passes"):
             s = r.plan.schedules[name]
             w = s.waypoints(r.slds.centres, r.slds.normals, r.poses.q, r.labels)
             cov = result_coverage(cloud.points, cloud.normals, r.slds.point_labels, r.slds.centres, r.slds.normals,
@@ -43,6 +44,7 @@ def rows(path, base) -> list[str]:
             least = cov["maintained_area_m2"] * target_dose(r.params.radius, r.plan.rates.spot_speed)
             c = s.cost
             title = PLAN_TITLES[name].split()[0] if plans is None else "(e') control: rows μ apart"
+            title += " ★" if plans is None and name == r.plan.default else ""
             out.append(f"| `{path.stem}` | {title} | {c.cycle_time_s / 60:.1f} | {c.blasting_time_s / least:.2f} "
                        f"| {c.halts} | {c.abrasive_kg:.1f} | {100 * cov['share_ok']:.0f}% "
                        f"| {100 * cov['share_under']:.0f}% | {100 * cov['share_over']:.0f}% "

@@ -41,6 +41,7 @@ SEGMENT_LEGEND = re.compile(r"(\d+) segments, one colour each(?: \(largest [\d, 
                             r"⬜ isolated: (\d+)\s*\n⬛ no pose: (\d+)")
 STATUS_LEGEND = re.compile(r"Discs by pose status((?:\s*\n\S+ [a-z ]+: [\d,]+)+)")
 STATUS_LINE = re.compile(r"\S+ ([a-z ]+): ([\d,]+)")
+NEUTRAL_LEGEND = re.compile(r"Neutral grey, lighter higher up")
 HEIGHT_LEGEND = re.compile(r"Height 🟦 (-?\d+\.\d\d) m → 🟨 (-?\d+\.\d\d) m")
 DOSE_LEGEND = re.compile(r"⬜ not maintained · 🟦 under target (\d+) % · 🟩 on target (\d+) % · "
                          r"🟥 over 2× target (\d+) %\s*\nTarget (\d+) s/m² .*median (\d+\.\d\d)× target; "
@@ -206,7 +207,9 @@ def test_each_colouring_shows_its_legend(page):
     z = np.loadtxt(SCAN, usecols=2)
 
     def cloud_checks(option: str) -> None:
-        if option == "height":
+        if option == "neutral":
+            match = legend(page, "Colour cloud by", NEUTRAL_LEGEND)
+        elif option == "height":
             match = legend(page, "Colour cloud by", HEIGHT_LEGEND)
             lo, hi = float(match.group(1)), float(match.group(2))
             assert abs(lo - z.min()) <= 0.006 and abs(hi - z.max()) <= 0.006, \
@@ -227,9 +230,12 @@ def test_each_colouring_shows_its_legend(page):
         print(f"cloud by {option}: {match.group(0)!r}")
 
     for label, checks, expected in (("Colour discs by", disc_checks, {"segment", "pose status"}),
-                                    ("Colour cloud by", cloud_checks, {"height", "segment", "blast dose"})):
+                                    ("Colour cloud by", cloud_checks, {"neutral", "height", "segment", "blast dose"})):
         offered = options(page, label)
         assert set(offered) >= expected, f"{label} offers {offered}"
+        if label == "Colour cloud by":  # the first view: a grey cloud under the coloured discs
+            assert offered[0] == "neutral", offered
+            checks("neutral")
         for option in (*offered, offered[0]):  # every option, then back to the first
             choose(page, label, option)
             checks(option)

@@ -60,6 +60,8 @@ def test_tau_q_accepts_any_sequence_and_stores_a_tuple():
         ({"seed": -1}, "seed must be a non-negative integer"),
         ({"seed_attempts": 1_000_000}, "seed_attempts must be an integer from 1 to 1000"),  # it tried 9.9 GiB
         ({"radius": 1e-9}, r"radius \(μ\) must be at least 1 mm"),  # it tried 16.5 GiB
+        ({"dose": 0.1}, "dose is a multiple of the nominal target, from 0.25 to 4"),
+        ({"dose": float("nan")}, "dose must be a positive"),
     ],
 )
 def test_nonsense_is_refused_with_a_clear_message(kwargs, message):

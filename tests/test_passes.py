@@ -23,29 +23,32 @@ RATES = Rates(radius=MU, velocity_limit=np.ones(6), acceleration_limit=np.ones(6
               abrasive_per_metre=0.5, halt_overhead=2.0, configuration_change=1.0)
 
 
-def dose_of_passes(points: np.ndarray, normals: np.ndarray):
-    """Passes over the surface (points, normals (n, 3)) as one run, timed by the cost model (no joint
-    moves: q = 0) and integrated at the points; the dose (n,) / target, and the passes."""
+def dose_of_passes(points: np.ndarray, normals: np.ndarray, dose: float = 1.0):
+    """Passes over the surface (points, normals (n, 3)) as one run at the speeds a target of ``dose`` ×
+    the nominal asks, timed by the cost model (no joint moves: q = 0) and integrated at the points;
+    the dose (n,) / that target, and the passes."""
     slds = generate_slds(points, normals, Params(radius=MU))
     own = slds.point_labels >= 0
     foreign = foreign_steel(points, slds.point_labels, slds.normals, PassParams().spacing_per_radius * MU / 2)
     passes = segment_passes(points[own], slds.centres, slds.normals, np.arange(len(slds)), MU, foreign=foreign)
     centres = np.vstack([p.centres for p in passes])
     m = len(centres)
-    speed = np.concatenate([np.full(len(p.centres), pass_speed(SPEED, 2 * MU, p.spacing)) for p in passes])
+    target = dose * target_dose(MU, SPEED)
+    speed = np.concatenate([np.full(len(p.centres), pass_speed(target, p.spacing)) for p in passes])
     on = np.ones(m, dtype=bool)
     on[0] = False
     t_s, _ = timed_cost(np.arange(m), on, centres, np.zeros((m, 6)), RATES, speed=speed)
     w = Waypoints(q=np.zeros((m, 6)), t_s=t_s, stream_on=on, run=np.zeros(m, int), segment=np.zeros(m, int),
                   sld_id=np.zeros(m, int), centres=centres, normals=np.vstack([p.normals for p in passes]))
-    return blast_dose(points, w, MU, RATES.first_disc_s, normals) / target_dose(MU, SPEED), passes
+    return blast_dose(points, w, MU, RATES.first_disc_s, normals) / target, passes
 
 
-def test_a_flat_rectangle_gets_parallel_passes_at_the_spacing_and_the_target_dose_inside():
+@pytest.mark.parametrize("target", [1.0, 1.5])
+def test_a_flat_rectangle_gets_parallel_passes_at_the_spacing_and_the_target_dose_inside(target):
     rng = np.random.default_rng(1)
     points = np.c_[rng.uniform(0, 1.2, 14_000), rng.uniform(0, 0.7, 14_000), rng.normal(0, 0.001, 14_000)]
     normals = np.tile([0.0, 0.0, 1.0], (len(points), 1))
-    dose, passes = dose_of_passes(points, normals)
+    dose, passes = dose_of_passes(points, normals, target)  # 1.5: the spot slows to a half more dose
     # One patch, passes along its long side: rows 0.7 m / ceil(0.7 / 2μ) apart, the first and last on its edges.
     assert len(patches(np.array([[0, 0, 0.0]]), np.array([[0, 0, 1.0]]), MU, 0.1)) == 1
     rows = sorted({round(float(p.centres[:, 1].mean()), 4) for p in passes})

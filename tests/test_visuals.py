@@ -58,6 +58,14 @@ def test_path_segments_split_blasting_from_linking():
     assert blast.shape == (2, 2, 3) and link.shape == (2, 2, 3)
     assert np.allclose(link[:, :, 0], [[2, 4], [4, 3]])
     assert [list(w.sld_id[s]) for s in w.run_slices()] == [[0, 1, 2], [4], [3]]
+    colors = visuals.path_colors(w)  # each pass in its segment's disc colour, darkened
+    assert colors.shape == (2, 2, 3) and np.all(colors == (visuals.label_colors(np.array([0])) * 0.6).astype(np.uint8))
+
+
+def test_the_neutral_colouring_is_grey_and_lighter_higher_up():
+    points = np.c_[np.zeros((3, 2)), [0.0, 1.0, 2.0]]
+    c = visuals.neutral_colors(points)
+    assert np.all(c[:, 0] == c[:, 1]) and np.all(c[:, 1] == c[:, 2]) and c[0, 0] < c[1, 0] < c[2, 0]
 
 
 def test_a_reopened_plan_file_shows_the_same_waypoints_as_the_computed_plan(tmp_path, panel):

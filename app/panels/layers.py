@@ -40,9 +40,10 @@ class LayersPanel:
         gui = app.server.gui
         with gui.add_folder("Layers"):
             self.show_cloud = gui.add_checkbox("Cloud", True)
-            self.color_by = gui.add_dropdown("Colour cloud by", ("height", "segment", "blast dose"),
-                                             hint="blast dose: the abrasive each point gets from the plan, "
-                                                  "against the dose of rows 2μ apart at the spot speed")
+            self.color_by = gui.add_dropdown("Colour cloud by", ("neutral", "height", "segment", "blast dose"),
+                                             hint="neutral: grey under the coloured discs and passes; blast dose: "
+                                                  "the abrasive each point gets from the exported plan, against "
+                                                  "the dose of rows 2μ apart at the spot speed")
             self.legend = gui.add_markdown("")
             self.show_discs = gui.add_checkbox("SLD discs", True)
             self.disc_color_by = gui.add_dropdown("Colour discs by", ("segment", "pose status"),
@@ -84,9 +85,12 @@ class LayersPanel:
                                        summary["over_above"])
         if by == "blast dose":
             self.legend.content = "The blast dose follows with the optimised plans…"
-        else:
+        elif by == "height":
             self.legend.content = visuals.height_legend(published.cloud.points[keep])
-        return visuals.height_colors(published.cloud.points[keep])
+            return visuals.height_colors(published.cloud.points[keep])
+        else:
+            self.legend.content = visuals.NEUTRAL_LEGEND
+        return visuals.neutral_colors(published.cloud.points[keep])
 
     def redraw(self) -> None:
         """Colour-by changed: send the cloud again."""
@@ -159,7 +163,7 @@ class LayersPanel:
         if cloud is not None:
             points = cloud.points[thinned(len(cloud.points), MAX_DISPLAY_POINTS)]
             layers["cloud"] = scene.add_point_cloud("/cloud", visuals.local(points, self.origin),
-                                                    visuals.height_colors(points),
+                                                    visuals.neutral_colors(points),
                                                     point_size=0.003, precision="float32",
                                                     visible=self.show_cloud.value)
         if len(view.centres):
@@ -196,7 +200,7 @@ class LayersPanel:
         for name in ("motions", "failing"):  # a program checked for another plan
             if layers.get(name) is not None:
                 layers.pop(name).remove()
-        layers["blast"] = scene.add_line_segments("/paths/blast", blast, visuals.BLAST_RGB, thickness=0.004,
+        layers["blast"] = scene.add_line_segments("/paths/blast", blast, visuals.path_colors(view), thickness=0.004,
                                                   visible=self.show_paths.value)
         layers["link"] = scene.add_line_segments("/paths/link", link, visuals.LINK_RGB, thickness=0.0015,
                                                  visible=self.show_paths.value)

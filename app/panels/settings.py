@@ -15,7 +15,7 @@ import viser
 
 from sldseg.app.options import available_cores
 from sldseg.app.session import Request
-from sldseg.core.params import Params
+from sldseg.core.params import MAX_DOSE, MIN_DOSE, Params
 from sldseg.core.robot.poses import SolverParams
 from sldseg.core.robot.task import TaskParams
 from sldseg.core.settings import Settings, SettingsError, read_settings, settings_document
@@ -48,6 +48,11 @@ class SettingsPanel:
             self.separate = gui.add_checkbox("Separate across surfaces", d.separate_across_surfaces,
                                              hint="Cut an edge of B where another surface (a rib) stands in the "
                                                   "stream swept between the two poses")
+        with gui.add_folder("Plan"):
+            self.dose = gui.add_slider("Target dose (× 1/2μv)", MIN_DOSE, MAX_DOSE, 0.05, d.dose,
+                                       hint="The dose every plan's coverage is judged by, as a multiple of the "
+                                            "dose of rows 2μ apart at the spot speed; the pass plan's speeds "
+                                            "follow it")
         with gui.add_folder("Task"):
             # From 0.07 m: the stream must be longer than the 5 cm ignored around its target
             # plus its 1 cm radius, or it could never be tested for blocking.
@@ -78,7 +83,7 @@ class SettingsPanel:
         self._params_base, self._task_base = Params(), TaskParams()
         self._applying = False  # a settings file moves many sliders: one request for all of them
         for handle in (self.mu, self.n_min, self.tau_theta, self.tau_d, self.tau_p, *self.tau_q,
-                       self.use_theta, self.use_p, self.use_q, self.separate):
+                       self.use_theta, self.use_p, self.use_q, self.separate, self.dose):
             handle.on_update(lambda event: self._changed(event.target, self.submit_params))
         for handle in (self.standoff, self.max_angle, self.clearance):
             handle.on_update(lambda event: self._changed(event.target, self.submit_task))
@@ -97,7 +102,7 @@ class SettingsPanel:
         return replace(self._params_base, radius=self.mu.value / 1000.0, n_min=int(self.n_min.value),
                        tau_theta=math.radians(self.tau_theta.value), tau_d=self.tau_d.value, tau_p=self.tau_p.value,
                        tau_q=tuple(math.radians(s.value) for s in self.tau_q), combine=tuple(combine),
-                       separate_across_surfaces=self.separate.value)
+                       separate_across_surfaces=self.separate.value, dose=float(self.dose.value))
 
     def task(self) -> TaskParams:
         """TaskParams as the sliders set them; raises TaskError for limits that contradict."""
@@ -125,6 +130,7 @@ class SettingsPanel:
                 slider.value = math.degrees(v)
             self.use_theta.value, self.use_p.value, self.use_q.value = (n in p.combine for n in ("theta", "p", "q"))
             self.separate.value = p.separate_across_surfaces
+            self.dose.value = p.dose
             self.standoff.value = (t.standoff_min, t.standoff_max)
             self.max_angle.value, self.clearance.value = math.degrees(t.max_angle), t.clearance
         finally:

@@ -53,6 +53,8 @@ class Rates:
     """Time added by each halt (s): valve closed, move, valve open."""
     configuration_change: float
     """A step moving any joint by more than this (rad) counts as a configuration change."""
+    target_dose: float | None = None
+    """The dose every plan is judged against (s/m²); None: the nominal 1 / (2μ v)."""
 
     def __post_init__(self) -> None:
         for name in ("radius", "spot_speed", "abrasive_per_metre"):
@@ -65,6 +67,11 @@ class Rates:
             if v.shape != (6,) or not np.all(v > 0):
                 raise CostError(f"{name} must be 6 positive numbers, got {getattr(self, name)!r}")
             object.__setattr__(self, name, v)
+
+    @property
+    def target(self) -> float:
+        """The target dose (s/m²): ``target_dose``, or the mean dose 1 / (2μ v) of rows 2μ apart."""
+        return 1.0 / (2.0 * self.radius * self.spot_speed) if self.target_dose is None else float(self.target_dose)
 
     @property
     def first_disc_s(self) -> float:

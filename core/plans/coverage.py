@@ -393,13 +393,14 @@ class CoverageReport:
 def plan_coverage(points: np.ndarray, waypoints: Waypoints, point_labels: np.ndarray, sld_labels: np.ndarray,
                   sld_ok: np.ndarray, radius: float, spot_speed: float, first_disc_s: float,
                   facing_normals: np.ndarray | None = None, params: CoverageParams | None = None,
-                  progress: Callable[[float], None] | None = None) -> CoverageReport:
+                  progress: Callable[[float], None] | None = None, target: float | None = None) -> CoverageReport:
     """The coverage report of the plan ``waypoints`` over the cloud ``points`` (n, 3) m.
 
     point_labels (n,): each point's SLD or -1 (``SLDs.point_labels``); sld_labels (m,): each
     SLD's segment 0.., ISOLATED or NO_POSE; sld_ok (m,) bool: has a pose; radius μ (m);
     spot_speed (m/s) and first_disc_s (s): the plan's rates; facing_normals (n, 3): the normal
-    of each point for the facing test (see ``facing_normals``; None: every point faces).
+    of each point for the facing test (see ``facing_normals``; None: every point faces); target:
+    the dose to judge by (s/m², the rates' ``Rates.target``), None: the nominal ``target_dose``.
     """
     params = params or CoverageParams()
     pts = _array(points, (-1, 3), "points")
@@ -419,7 +420,9 @@ def plan_coverage(points: np.ndarray, waypoints: Waypoints, point_labels: np.nda
         raise CoverageError(f"waypoint sld_id must name SLDs below {m}, one per waypoint")
     if not sld_ok[sld_id].all():
         raise CoverageError("the plan blasts SLDs without a pose")
-    target = target_dose(radius, spot_speed)
+    target = target_dose(radius, spot_speed) if target is None else float(target)
+    if not _positive(target):
+        raise CoverageError(f"target must be a positive dose, got {target!r}")
 
     # Groups: segments 0..S-1, the isolated SLDs together as S. Owners (what a waypoint blasts,
     # what a point belongs to): the segment, or S + the SLD for an isolated one; -1 for points
@@ -484,7 +487,7 @@ def result_coverage(points: np.ndarray, point_normals: np.ndarray | None, point_
     """
     normals = facing_normals(points, point_normals, point_labels, sld_centres, sld_normals)
     return plan_coverage(points, waypoints, point_labels, sld_labels, sld_ok, rates.radius, rates.spot_speed,
-                         rates.first_disc_s, normals, params, progress)
+                         rates.first_disc_s, normals, params, progress, rates.target)
 
 
 def facing_normals(points: np.ndarray, point_normals: np.ndarray | None, point_labels: np.ndarray,

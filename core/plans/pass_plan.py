@@ -20,6 +20,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from sldseg.core.clouds.cloud import thinned
+from sldseg.core.plans.cost import Rates
 from sldseg.core.plans.passes import PassParams, foreign_steel, pass_speed, segment_passes
 from sldseg.core.plans.plan import PathPoints
 from sldseg.core.robot.aims import Aiming, ReachBound
@@ -41,16 +42,16 @@ BALANCE_FLOOR = 0.95
 
 
 def pass_waypoints(points: np.ndarray, point_labels: np.ndarray, centres: np.ndarray, normals: np.ndarray,
-                   q: np.ndarray, labels: np.ndarray, radius: float, spot_speed: float, arm: PlacedRobot,
+                   q: np.ndarray, labels: np.ndarray, radius: float, rates: Rates, arm: PlacedRobot,
                    env: Environment, task: TaskParams = TaskParams(), solver: SolverParams = SolverParams(),
                    params: PassParams = PassParams(), progress: Callable[[float], None] | None = None
                    ) -> tuple[PathPoints, list[np.ndarray]]:
     """The posed waypoints of every segment's passes, and each segment's chain through them.
 
     points: (n, 3) the cloud; point_labels: (n,) SLD of each point (-1: none); centres, normals:
-    (m, 3) SLDs; q: (m, 6) their poses (rad); labels: (m,) segments (0..); radius: μ (m); spot_speed:
-    the rates' (m/s), which rows the layout's spacing apart keep. Returns the waypoints and, per
-    segment with any posed, the (k,) indices into them in blasting order.
+    (m, 3) SLDs; q: (m, 6) their poses (rad); labels: (m,) segments (0..); radius: μ (m); rates: the
+    plan's (its target dose sets each pass's speed, `passes.pass_speed`). Returns the waypoints and,
+    per segment with any posed, the (k,) indices into them in blasting order.
     """
     labels = np.asarray(labels, dtype=np.int64)
     point_labels = np.asarray(point_labels, dtype=np.int64)
@@ -73,7 +74,7 @@ def pass_waypoints(points: np.ndarray, point_labels: np.ndarray, centres: np.nda
         got = _pose_chain(passes, q, aiming)
         if got is not None:
             c, n, qq, sld, spacing = got
-            speed = pass_speed(spot_speed, layout_spacing, spacing)
+            speed = pass_speed(rates.target, spacing)
             parts.append(PathPoints(c, n, qq, speed, np.full(len(c), s, dtype=np.int64), sld))
             chains.append(offset + np.arange(len(c)))
             offset += len(c)
@@ -81,14 +82,13 @@ def pass_waypoints(points: np.ndarray, point_labels: np.ndarray, centres: np.nda
             progress((s + 1) / n_segments)
     points_out = PathPoints.concatenate(parts)
     if len(points_out) and params.balance_sweeps:
-        points_out = balanced_speeds(points_out, chains, points, point_labels, normals, labels, radius, spot_speed,
+        points_out = balanced_speeds(points_out, chains, points, point_labels, normals, labels, rates,
                                      params.balance_sweeps)
     return points_out, chains
 
 
 def balanced_speeds(path: PathPoints, chains: list[np.ndarray], points: np.ndarray, point_labels: np.ndarray,
-                    sld_normals: np.ndarray, labels: np.ndarray, radius: float, spot_speed: float,
-                    sweeps: int) -> PathPoints:
+                    sld_normals: np.ndarray, labels: np.ndarray, rates: Rates, sweeps: int) -> PathPoints:
     """``path`` with its spot speeds scaled so the dose on each segment's own steel is the target.
 
     A footprint spreads across folds and onto neighbouring patches, so passes laid for their own
@@ -99,7 +99,7 @@ def balanced_speeds(path: PathPoints, chains: list[np.ndarray], points: np.ndarr
     of it over BALANCE_AIM × the target (by at most BALANCE_STEP either way; none near: unchanged),
     since the dose is time per area. The plan's own costing and coverage then judge the result like any other plan's.
     """
-    from sldseg.core.plans.coverage import blast_dose, target_dose  # the numba kernels load only when asked
+    from sldseg.core.plans.coverage import blast_dose  # the numba kernels load only when asked
     from sldseg.core.plans.waypoints import Waypoints
 
     point_labels = np.asarray(point_labels, dtype=np.int64)
@@ -112,8 +112,7 @@ def balanced_speeds(path: PathPoints, chains: list[np.ndarray], points: np.ndarr
     order = np.concatenate(chains)
     first = np.zeros(len(order), dtype=bool)
     first[np.cumsum([0, *[len(c) for c in chains[:-1]]])] = True
-    first_disc_s = 2.0 * radius / spot_speed
-    target = target_dose(radius, spot_speed)
+    radius, first_disc_s, target = rates.radius, rates.first_disc_s, rates.target
     near = cKDTree(path.centres).query_ball_point(pts, radius)
     speed = path.speed.copy()
     for _ in range(sweeps):

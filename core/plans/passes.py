@@ -287,10 +287,10 @@ def boustrophedon_passes(passes: list[Pass]) -> list[Pass]:
     return ordered
 
 
-def pass_speed(spot_speed: float, layout_spacing: float, row_spacing: float) -> float:
-    """Spot speed (m/s) along rows ``row_spacing`` (m) apart that gives the mean dose of rows
-    ``layout_spacing`` apart at ``spot_speed``: the dose is time per area, 1 / (spacing × speed)."""
-    return spot_speed * layout_spacing / row_spacing
+def pass_speed(target: float, row_spacing: float) -> float:
+    """Spot speed (m/s) along rows ``row_spacing`` (m) apart that gives the mean dose ``target``
+    (s/m²): the dose is time per area, 1 / (spacing × speed)."""
+    return 1.0 / (target * row_spacing)
 
 
 def _principal_axes(rel: np.ndarray, sld_normals: np.ndarray) -> np.ndarray:

@@ -109,12 +109,14 @@ class PlanParams:
         if self.row_spacing is not None and not self.row_spacing > 0:
             raise PlanError(f"row_spacing must be positive, got {self.row_spacing!r}")
 
-    def rates(self, radius: float, velocity_limit: np.ndarray) -> Rates:
-        """The cost model's rates for SLDs of radius μ (m) and joint velocity limits (6,) rad/s."""
+    def rates(self, radius: float, velocity_limit: np.ndarray, dose: float = 1.0) -> Rates:
+        """The cost model's rates for SLDs of radius μ (m), joint velocity limits (6,) rad/s and a target
+        dose of ``dose`` × the nominal 1 / (2μ v) (`Params.dose`)."""
         v = np.asarray(velocity_limit, dtype=np.float64)
         return Rates(radius=radius, velocity_limit=v, acceleration_limit=v / self.acceleration_time,
                      spot_speed=self.spot_speed, abrasive_per_metre=self.abrasive_per_metre,
-                     halt_overhead=self.halt_overhead, configuration_change=self.configuration_change)
+                     halt_overhead=self.halt_overhead, configuration_change=self.configuration_change,
+                     target_dose=None if dose == 1.0 else dose / (2.0 * radius * self.spot_speed))
 
 
 @dataclass(frozen=True)
@@ -311,7 +313,7 @@ def plan_blasting(centres: np.ndarray, normals: np.ndarray, q: np.ndarray, label
     if not np.isfinite(q[posed]).all():
         raise PlanError("every SLD with a segment label needs a finite pose")
     radius = params.radius
-    rates = plan_params.rates(radius, velocity_limit)
+    rates = plan_params.rates(radius, velocity_limit, params.dose)
     spacings = (1.5 * radius, 2.0 * radius) if plan_params.row_spacing is None else (plan_params.row_spacing,)
 
     def make(name: str, order: np.ndarray) -> Schedule:

@@ -234,7 +234,7 @@ def plan_schema(lower: list[float], upper: list[float]) -> Check:
     count, positive, rate = integer(0, MAX_COUNT), number(0), number(LEAST_RATE)
     digest = string(pattern=re.compile(f"(?:{SHA256.pattern})?"))
     rates = record({"radius_m": number(LEAST_RATE, 10.0), "spot_speed_m_s": rate, "abrasive_per_metre_kg_m": positive,
-                    "halt_overhead_s": positive, "configuration_change_rad": positive,
+                    "halt_overhead_s": positive, "configuration_change_rad": positive, "target_dose_s_m2": rate,
                     "velocity_limit_rad_s": vector(N_JOINTS, LEAST_RATE),
                     "acceleration_limit_rad_s2": vector(N_JOINTS, LEAST_RATE)})
     metrics = record({"default": string(), "plans": mapping(metrics_schema()), "before": metrics_schema(),
