@@ -68,8 +68,8 @@ def main() -> None:
     print("Every plan, by the one cost model:")
     print()
     print("| cloud | plan | cycle (min) | stream-on travel (m) | halts | joints blasting + linking (rad) "
-          "| config. changes | abrasive (kg) |")
-    print("|---|---|---:|---:|---:|---:|---:|---:|")
+          "| config. changes | abrasive (kg) | on target / under / over 2× |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
     for e, scene, *_, r in scenes:
         print("\n".join(plans_rows(f"{e} `{scene}`", r)))
     for name, _, r in real:

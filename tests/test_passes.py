@@ -15,6 +15,7 @@ from sldseg.core.params import Params
 from sldseg.core.plans.cost import Rates, timed_cost
 from sldseg.core.plans.coverage import blast_dose, target_dose
 from sldseg.core.plans.passes import PassParams, foreign_steel, pass_speed, patches, segment_passes
+from sldseg.core.plans.plan import PLAN_TITLES
 from sldseg.core.plans.waypoints import Waypoints
 
 MU = 0.04
@@ -128,3 +129,18 @@ def test_the_pass_plan_is_costed_and_covered_by_the_same_models_as_the_others(ch
     assert 0.9 <= e["dose_median"] <= 1.3 < c["dose_median"]
     plans = r.plan.schedules
     assert plans["segments_passes"].cost.abrasive_kg < plans["segments_optimised"].cost.abrasive_kg
+
+
+def test_the_plans_table_gives_every_plan_its_coverage_and_the_file_why_its_default(channel_result):
+    from sldseg.core.plans.formats.plan_file import plan_metrics
+    from sldseg.core.plans.report import plans_table
+
+    cloud, robot, T, r = channel_result
+    metrics = plan_metrics(r.plan)
+    rows = {line.split(" |")[0].lstrip("| ").split(" **")[0]: line for line in plans_table(metrics).splitlines()[2:]}
+    for name, summary in r.plan.coverage.items():
+        shares = " / ".join(f"{100 * summary[k]:.0f}" for k in ("share_ok", "share_under", "share_over"))
+        row = next(v for k, v in rows.items() if k.startswith(PLAN_TITLES[name]))
+        assert row.endswith(f"| {shares} % |"), (name, row)
+        assert metrics["plans"][name]["coverage"]["share_ok"] == summary["share_ok"]
+    assert metrics["why"] == r.plan.why and "of the maintained area on target" in metrics["why"]

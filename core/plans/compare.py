@@ -137,6 +137,7 @@ PARAM_LABELS = {
     "separate_across_surfaces": ("separate across surfaces", "", 0, None),
     "min_planarity": ("min planarity", "ratio", 2, 1.0), "plane_tolerance": ("plane tolerance", "m", 3, 1.0),
     "seed_attempts": ("seed attempts", "", 0, None), "seed": ("seed", "", 0, None),
+    "dose": ("target dose", "× 1/2μv", 2, 1.0),
 }
 TASK_LABELS = {
     "standoff_min": ("stand-off min", "m", 3, 1.0), "standoff_nominal": ("stand-off nominal", "m", 3, 1.0),

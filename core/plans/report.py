@@ -25,23 +25,31 @@ def percent(before: float, after: float) -> str:
 
 def plans_table(metrics: dict, compact: bool = False) -> str:
     """One row per plan of ``plan_metrics``: cycle time, stream-on travel, halts, joint movement,
-    configuration changes, abrasive. ``compact`` names plans by letter (a legend follows) and
-    sums the joints, for a narrow panel."""
+    configuration changes, abrasive, and, once the plans' coverage is known, the shares of the
+    maintained area on target, under and over 2× the target. ``compact`` names plans by letter (a
+    legend follows) and sums the joints, for a narrow panel."""
+    covered = any("coverage" in c for c in metrics["plans"].values())
+    extra = (" ok/under/over % |" if compact else " on target / under / over 2× |") if covered else ""
+    rule = "|---|---:|---:|---:|---:|---:|---:|" + ("---:|" if covered else "")
     if compact:
-        lines = ["| | cycle min | on m | halts | joints rad | config. | abrasive kg |",
-                 "|---|---:|---:|---:|---:|---:|---:|"]
+        lines = ["| | cycle min | on m | halts | joints rad | config. | abrasive kg |" + extra, rule]
     else:
         lines = ["| plan | cycle (min) | stream-on travel (m) | halts | joints blasting + linking (rad) "
-                 "| config. changes | abrasive (kg) |",
-                 "|---|---:|---:|---:|---:|---:|---:|"]
+                 "| config. changes | abrasive (kg) |" + extra, rule]
     for name, c in metrics["plans"].items():
         title = PLAN_TITLES.get(name, name)
         title = title.split()[0] if compact else title
         mark = (" ★" if compact else " **(exported)**") if name == metrics["default"] else ""
         blasting, linking = sum(c["joint_blasting_rad"]), sum(c["joint_linking_rad"])
         joints = f"{blasting + linking:.0f}" if compact else f"{blasting:.0f} + {linking:.0f}"
+        shares = ""
+        if covered:
+            cov = c.get("coverage")
+            shares = (" – |" if cov is None else " " + " / ".join(f"{100 * cov[k]:.0f}" for k in
+                                                                  ("share_ok", "share_under", "share_over"))
+                      + ("" if compact else " %") + " |")
         lines.append(f"| {title}{mark} | {c['cycle_time_s'] / 60:.1f} | {c['stream_on_travel_m']:.1f} "
-                     f"| {c['halts']} | {joints} | {c['configuration_changes']} | {c['abrasive_kg']:.1f} |")
+                     f"| {c['halts']} | {joints} | {c['configuration_changes']} | {c['abrasive_kg']:.1f} |{shares}")
     if not metrics.get("optimised", True):
         lines.append("| (c), (d), (e) | *computing…* | | | | | |")
     if compact:
