@@ -32,7 +32,7 @@ from sldseg.core.clouds.orient import orient_towards
 from sldseg.core.clouds.sld import SLDs, generate_slds
 from sldseg.core.errors import SldsegError
 from sldseg.core.params import Params
-from sldseg.core.plans.coverage import CoverageReport, facing_normals, plan_coverage
+from sldseg.core.plans.coverage import CoverageReport, facing_normals, plan_coverage, point_areas
 from sldseg.core.plans.executable import Executable, executable_plan
 from sldseg.core.plans.links import LinkParams
 from sldseg.core.plans.motion import MotionParams
@@ -320,13 +320,14 @@ def plans_coverage(cloud: Cloud, plan: Plan, slds: SLDs, poses: Poses, labels: n
     normals = facing_normals(points, None if cloud.normals is None else cloud.normals[keep], point_labels,
                              slds.centres, slds.normals)
     out, names = {}, list(plan.schedules)
+    area = point_areas(points, plan.rates.radius)  # the same for every plan
     for k, name in enumerate(names):
         report("coverage", k / len(names))
         waypoints = plan.schedules[name].waypoints(slds.centres, slds.normals, poses.q, labels)
         out[name] = plan_coverage(points, waypoints, point_labels, labels, poses.ok, plan.rates.radius,
                                   plan.rates.spot_speed, plan.rates.first_disc_s, normals,
                                   progress=lambda f, k=k: report("coverage", (k + f) / len(names)),
-                                  target=plan.rates.target)
+                                  target=plan.rates.target, area=area)
     report("coverage", 1.0)
     return out
 

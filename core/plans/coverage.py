@@ -393,14 +393,16 @@ class CoverageReport:
 def plan_coverage(points: np.ndarray, waypoints: Waypoints, point_labels: np.ndarray, sld_labels: np.ndarray,
                   sld_ok: np.ndarray, radius: float, spot_speed: float, first_disc_s: float,
                   facing_normals: np.ndarray | None = None, params: CoverageParams | None = None,
-                  progress: Callable[[float], None] | None = None, target: float | None = None) -> CoverageReport:
+                  progress: Callable[[float], None] | None = None, target: float | None = None,
+                  area: np.ndarray | None = None) -> CoverageReport:
     """The coverage report of the plan ``waypoints`` over the cloud ``points`` (n, 3) m.
 
     point_labels (n,): each point's SLD or -1 (``SLDs.point_labels``); sld_labels (m,): each
     SLD's segment 0.., ISOLATED or NO_POSE; sld_ok (m,) bool: has a pose; radius μ (m);
     spot_speed (m/s) and first_disc_s (s): the plan's rates; facing_normals (n, 3): the normal
     of each point for the facing test (see ``facing_normals``; None: every point faces); target:
-    the dose to judge by (s/m², the rates' ``Rates.target``), None: the nominal ``target_dose``.
+    the dose to judge by (s/m², the rates' ``Rates.target``), None: the nominal ``target_dose``;
+    area: (n,) ``point_areas(points, radius)`` when the caller has them (several plans, one cloud).
     """
     params = params or CoverageParams()
     pts = _array(points, (-1, 3), "points")
@@ -437,7 +439,7 @@ def plan_coverage(points: np.ndarray, waypoints: Waypoints, point_labels: np.nda
     point_owner = np.where(maintained, sld_owner[pl], -1) if m else np.full(n, -1)
 
     report = progress or (lambda fraction: None)
-    area = point_areas(pts, radius)
+    area = point_areas(pts, radius) if area is None else _array(area, (n,), "point areas")
     report(0.2)
     weight = area if params.weighting == "area" else np.ones(n)
     path = spot_path(waypoints, radius, first_disc_s, sld_owner[sld_id])
