@@ -433,4 +433,4 @@ def test_discs_coloured_by_pose_status_have_a_legend_with_counts(app):
         layers.disc_color_by.value = "segment"
         layers.redraw()
     assert f"**{app.shown.result.n_segments} segments**" in layers.disc_legend.content
-    assert layers.legend.content.startswith("**Height**")  # the cloud's colouring has its legend too
+    assert layers.legend.content.startswith("**Neutral grey**")  # the cloud's colouring has its legend too

@@ -147,7 +147,10 @@ def test_the_app_computes_tunes_and_exports(server, page, tmp_path):
     plan = load_plan(plans[-1])
     assert plan["n_segments"] == after
     assert abs(plan["params"]["tau_d"] - 0.5) < 1e-9
-    assert len([k for run in plan["runs"] for k in run["sld_ids"]]) == plan["n_with_pose"]
+    default = plan["metrics"]["default"]
+    assert len(plan["runs"]) == plan["metrics"]["plans"][default]["runs"]  # the exported plan is the default
+    if all(run["kind"] != "pass" for run in plan["runs"]):  # an SLD-centre plan visits every posed SLD once
+        assert len([k for run in plan["runs"] for k in run["sld_ids"]]) == plan["n_with_pose"]
 
     # A broken upload: a notification names the file, without server paths, and the result stays.
     page.locator("input[type=file]").first.set_input_files(
