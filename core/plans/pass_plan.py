@@ -33,9 +33,9 @@ from sldseg.core.robot.task import TaskParams
 BALANCE_POINTS = 200_000
 #: Largest factor one sweep of `balanced_speeds` changes a waypoint's speed by.
 BALANCE_STEP = 1.5
-#: `balanced_speeds` brings this quantile of the dose near each waypoint to this × the target: a median
-#: of 1.15x keeps the spread of a folded surface's dose inside the on-target window 0.9-2x (a median
-#: aimed at 1.0 left 7-10 % of the channel and the corrugated sheet under 0.9x, its 20 % quantile 5-7 %).
+#: `balanced_speeds` brings the median dose near each waypoint to this × the target: 1.15x keeps the
+#: spread of a folded surface's dose inside the on-target window 0.9-2x (a median aimed at 1.0 left
+#: 7-10 % of the channel and the corrugated sheet under 0.9x, the 20 % quantile at 1.0 5-7 %).
 BALANCE_AIM = 1.15
 #: ... and never speeds a waypoint up so far that the lowest tenth of the dose near it falls below this.
 BALANCE_FLOOR = 0.95
@@ -97,7 +97,8 @@ def balanced_speeds(path: PathPoints, chains: list[np.ndarray], points: np.ndarr
     segments' registered points (at most BALANCE_POINTS of them, their SLDs' normals for the facing
     test) and scales each waypoint's speed by the median dose of the points of its segment within μ
     of it over BALANCE_AIM × the target (by at most BALANCE_STEP either way; none near: unchanged),
-    since the dose is time per area. The plan's own costing and coverage then judge the result like any other plan's.
+    since the dose is time per area. The plan's own costing and coverage then judge the result like
+    any other plan's.
     """
     from sldseg.core.plans.coverage import blast_dose  # the numba kernels load only when asked
     from sldseg.core.plans.waypoints import Waypoints
@@ -113,7 +114,14 @@ def balanced_speeds(path: PathPoints, chains: list[np.ndarray], points: np.ndarr
     first = np.zeros(len(order), dtype=bool)
     first[np.cumsum([0, *[len(c) for c in chains[:-1]]])] = True
     radius, first_disc_s, target = rates.radius, rates.first_disc_s, rates.target
+    # (point, waypoint) pairs within μ, over the same segment, grouped by waypoint.
     near = cKDTree(path.centres).query_ball_point(pts, radius)
+    pk = np.repeat(np.arange(len(pts)), [len(h) for h in near])
+    ph = np.fromiter((h for hits in near for h in hits), dtype=np.int64, count=len(pk))
+    same = path.segment[ph] == seg[pk]
+    pk, ph = pk[same], ph[same]
+    counts = np.bincount(ph, minlength=len(path))
+    starts = np.r_[0, np.cumsum(counts)[:-1]]
     speed = path.speed.copy()
     for _ in range(sweeps):
         step = np.linalg.norm(np.diff(path.centres[order], axis=0), axis=1) / speed[order[1:]]
@@ -122,15 +130,25 @@ def balanced_speeds(path: PathPoints, chains: list[np.ndarray], points: np.ndarr
         w = Waypoints(q=path.q[order], t_s=t, stream_on=~first, run=np.cumsum(first) - 1, segment=path.segment[order],
                       sld_id=path.sld_id[order], centres=path.centres[order], normals=path.normals[order])
         ratio = blast_dose(pts, w, radius, first_disc_s, nrm) / target
-        gathered = [[] for _ in range(len(path))]
-        for k, hits in enumerate(near):
-            for h in hits:
-                if path.segment[h] == seg[k]:
-                    gathered[h].append(ratio[k])
-        scale = np.array([min(np.quantile(g, 0.5) / BALANCE_AIM, np.quantile(g, 0.1) / BALANCE_FLOOR) if g else 1.0
-                          for g in gathered])
-        speed *= np.clip(scale, 1.0 / BALANCE_STEP, BALANCE_STEP)
+        r = ratio[pk]
+        ranked = r[np.lexsort((r, ph))]  # each waypoint's doses, ascending, waypoint after waypoint
+        scale = np.minimum(_group_quantile(ranked, starts, counts, 0.5) / BALANCE_AIM,
+                           _group_quantile(ranked, starts, counts, 0.1) / BALANCE_FLOOR)
+        speed *= np.where(counts > 0, np.clip(scale, 1.0 / BALANCE_STEP, BALANCE_STEP), 1.0)
     return dataclasses.replace(path, speed=speed)
+
+
+def _group_quantile(ranked: np.ndarray, starts: np.ndarray, counts: np.ndarray, f: float) -> np.ndarray:
+    """(g,) the ``f`` quantile (linear, as numpy's) of each group ``ranked[starts[i]:starts[i] + counts[i]]``
+    (each ascending); 1 for an empty group."""
+    at = starts + f * np.maximum(counts - 1, 0)
+    lo = np.floor(at).astype(np.int64)
+    hi = np.minimum(lo + 1, starts + np.maximum(counts - 1, 0))
+    if len(ranked) == 0:
+        return np.ones(len(counts))
+    lo, hi = np.minimum(lo, len(ranked) - 1), np.minimum(hi, len(ranked) - 1)
+    value = ranked[lo] + (at - lo) * (ranked[hi] - ranked[lo])
+    return np.where(counts > 0, value, 1.0)
 
 
 def _pose_chain(passes, sld_q: np.ndarray, aiming: Aiming):

@@ -15,11 +15,13 @@ passes over each segment instead, ``spacing`` apart measured along the surface:
   height over the across axis in bins of spacing / 8), so a cylinder cut along its axis or a
   corrugated sheet along its ridges gets passes spaced along the steel, not along the chord.
 - **Rows.** Across a width W (arc length) the rows lie evenly, at most ``spacing`` apart, the
-  outermost on a free edge and half their spacing inside an edge shared with other steel (most of
-  the edge's points within spacing / 2 of another patch's or segment's), where the neighbour's rows
-  take over; the spot runs faster by spacing / (their spacing) so the mean dose stays the target
-  (`pass_speed`). A free edge then gets at least 0.9 of the target from a Gaussian of σ =
-  spacing / 2 (0.91 at the full spacing), where rows inset by half a spacing would leave it 0.49.
+  outermost on a free edge, half their spacing inside an edge shared with steel facing the same
+  way (most of the edge's points within spacing / 2 of another patch's or segment's, normals within
+  45°), where the neighbour's rows take over, and FOLD_INSET inside a fold onto other steel. The
+  spot speed is 1 / (target dose × their spacing) (`pass_speed`; `pass_plan.balanced_speeds` then
+  counts the spray of neighbouring passes). A free edge gets at least 0.9 of the target from a
+  Gaussian of σ = spacing / 2 (0.91 at the full spacing), where rows inset by half a spacing
+  would leave it 0.49.
 - **Passes.** Each row's band of points (those nearer that row than any other) is cut into
   intervals along ``u`` at gaps wider than ``gap``; each interval is one pass, run ``overrun``
   past both ends (the edge then gets (1 + erf(overrun / √2σ)) / 2 of the pass's dose: 0.93 at
@@ -228,13 +230,13 @@ def layout_passes(points: np.ndarray, sld_centres: np.ndarray, sld_normals: np.n
                         f"{len(sld_normals)}, {len(sld_ids)}")
     if len(points) < 3:
         points = sld_centres if len(points) == 0 else np.vstack([points, sld_centres])
-    if len(points) > LAYOUT_POINTS:
-        points = points[np.sort(np.random.default_rng(0).choice(len(points), LAYOUT_POINTS, replace=False))]
+    points = points[thinned(len(points), LAYOUT_POINTS)]
     spacing, step = params.spacing_per_radius * radius, params.step_per_radius * radius
     overrun, gap = params.overrun_per_radius * radius, params.gap_per_radius * radius
     origin = points.mean(axis=0)
     rel = points - origin
     axes = _principal_axes(rel, sld_normals)
+
     def inset(near_edge: np.ndarray) -> float:
         if foreign is None or not near_edge.any():
             return 0.0
@@ -323,7 +325,8 @@ def _rows(rel: np.ndarray, along: np.ndarray, across: np.ndarray, up: np.ndarray
     knots_c, knots_h, knots_s = _profile(c, h, spacing / BINS_PER_SPACING)
     v = np.interp(c, knots_c, knots_s)
     width = float(knots_s[-1])
-    # Inset (in row spacings) at each edge: none at a free edge, half at one shared with other steel.
+    # Inset (in row spacings) at each edge: none at a free edge, half at one shared with steel facing
+    # the same way, FOLD_INSET at a fold onto other steel.
     inset = [edge_inset(v <= spacing / 4), edge_inset(v >= width - spacing / 4)]
     # A shared edge's border is the patch's Voronoi border (a line), but a few points of an SLD
     # whose neighbours across it are sparse reach past it: it is taken at the 1 % quantile.
