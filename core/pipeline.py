@@ -260,11 +260,7 @@ class Pipeline:
         seconds["segments"] = time.perf_counter() - t
         report("optimising plans" if optimise else "plans", 0.0)
         t = time.perf_counter()
-        # The stream rule's cut pairs: those another surface separates, and a plate's two faces.
-        cut = criteria.blocked
-        if criteria.facing_away is not None and criteria.facing_away.any():
-            cut = criteria.facing_away if cut is None else cut | criteria.facing_away
-        blocked = None if cut is None else PairSet(criteria.i[cut], criteria.j[cut], criteria.n)
+        blocked = stream_cuts(criteria)
         passes = None
         if optimise:  # the pass plan poses every waypoint: with the slower plans, not the quick answer
             report("passes", 0.0)
@@ -366,6 +362,15 @@ def executable_result(result: Result, cloud: Cloud, robot: Robot, T_world_base: 
         seconds["coverage"] = spent["coverage"]
     report("done", 1.0)
     return replace(result, plan=plan, coverage=coverage, executable=made, seconds=seconds)
+
+
+def stream_cuts(criteria: PairCriteria) -> PairSet | None:
+    """The stream rule's cut pairs of ``criteria``: those another surface separates (the partition
+    test's, when it ran), and a plate's two faces (SLDs facing away from each other); None: none."""
+    cut = criteria.blocked
+    if criteria.facing_away is not None and criteria.facing_away.any():
+        cut = criteria.facing_away if cut is None else cut | criteria.facing_away
+    return None if cut is None else PairSet(criteria.i[cut], criteria.j[cut], criteria.n)
 
 
 def sld_key(params: Params) -> tuple:

@@ -11,8 +11,8 @@ Six plans of the same posed SLDs, the first five visiting every one once:
   isolated SLD) contiguous, by OR-Tools routing in two levels (``optimised_segments``),
   never worse than the best of the two above;
 - ``optimised_no_segments``: the order of least cycle time with no segmentation at all, by the
-  same solver with the same time limit, from its own cheapest-arc first solution: the control
-  that shows what the planner gives without segments (left out above DENSE_LIMIT SLDs);
+  same solver given the wall time (c) took (at least the same time limit), warm-started from (a):
+  the control that shows what the planner gives without segments (left out above DENSE_LIMIT SLDs);
 - ``segments_passes``: parallel passes over each segment spaced by the footprint (`passes`),
   posed along them (`pass_plan`), each segment's chain in one piece, linked like (b): the one
   plan whose waypoints are not the SLD centres (``Schedule.points``), left out without them.
@@ -25,6 +25,7 @@ puts ON_TARGET of the maintained area on target.
 from __future__ import annotations
 
 import dataclasses
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 
@@ -219,6 +220,8 @@ class Plan:
     """Each plan's blast coverage (``CoverageReport.summary()``), when it was computed (`with_coverage`)."""
     why: str = ""
     """Why ``default`` is the one exported (`choose_default`)."""
+    solver_seconds: dict[str, float] = field(default_factory=dict, repr=False)
+    """Measured wall time (s) of each routing-solver plan, its step-time matrices included."""
 
     def with_coverage(self, coverage: dict[str, dict]) -> Plan:
         """These plans with their coverage summaries (name → ``CoverageReport.summary()``) and the
@@ -340,11 +343,14 @@ def plan_blasting(centres: np.ndarray, normals: np.ndarray, q: np.ndarray, label
         alone = np.union1d(np.flatnonzero(labels == ISOLATED), off_passes(passes[0], centres, labels, radius))
         schedules["segments_passes"] = pass_schedule(*passes, alone, centres, normals, q, labels, params, rates,
                                                      continuous, blocked)
+    solver_seconds = {}
     if optimise and len(posed) > 0:
         budget = plan_params.optimiser_time_limit
+        started = time.perf_counter()
         pieces = [min((r for r in (row, walk) if r is not None), key=lambda r: path_time(r.sld_ids))
                   for row, walk in zip(rows, walks or [None] * len(rows))]
         optimised = make("segments_optimised", optimised_segments(pieces, isolated, step, budget, cancelled))
+        solver_seconds["segments_optimised"] = time.perf_counter() - started
         # Like the solver itself, never worse than where it started: the best segment plan.
         start = min((schedules[k] for k in SEGMENT_PLANS if k in schedules), key=lambda s: s.cost.cycle_time_s)
         if start.cost.cycle_time_s < optimised.cost.cycle_time_s:
@@ -356,11 +362,18 @@ def plan_blasting(centres: np.ndarray, normals: np.ndarray, q: np.ndarray, label
             baseline = np.asarray(schedules["boustrophedon"].order) if "boustrophedon" in schedules else None
             initial = (np.searchsorted(posed, baseline) if baseline is not None
                        and np.array_equal(np.sort(baseline), posed) else None)
-            path = optimised_path(step(posed), initial=initial, time_limit=budget, cancelled=cancelled)
+            started = time.perf_counter()
+            costs = step(posed)
+            # The control gets the wall time (c) took, its step times and both levels included, so
+            # the two are compared at one compute budget (at least the stated one).
+            limit = max(budget, solver_seconds["segments_optimised"] - (time.perf_counter() - started))
+            path = optimised_path(costs, initial=initial, time_limit=limit, cancelled=cancelled)
             schedules["optimised_no_segments"] = make("optimised_no_segments", posed[path])
+            solver_seconds["optimised_no_segments"] = time.perf_counter() - started
     schedules = {name: schedules[name] for name in PLAN_NAMES if name in schedules}
     default, why = choose_default(schedules)
-    return Plan(schedules=schedules, default=default, labels=labels, rates=rates, optimised=optimise, why=why)
+    return Plan(schedules=schedules, default=default, labels=labels, rates=rates, optimised=optimise, why=why,
+                solver_seconds=solver_seconds)
 
 
 def choose_default(schedules: dict[str, Schedule], coverage: dict[str, dict] | None = None) -> tuple[str, str]:

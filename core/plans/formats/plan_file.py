@@ -187,6 +187,7 @@ def plan_metrics(plan: Plan) -> dict:
         "before": metrics_document(plan.before),
         "after": metrics_document(plan.after),
         "optimised": plan.optimised,
+        "solver_seconds": {name: round(s, 3) for name, s in plan.solver_seconds.items()},
     }
 
 
