@@ -10,7 +10,7 @@ From a scan to a robot program in the paper's order (see examples/ for runnable 
     env = s.Environment(cloud.points)
     T, _ = s.automatic_base(slds, cloud.normals is not None, robot, env)   # or s.base_pose(x, y, z, yaw)
     poses = s.select_poses(slds, robot, T, env)               # the base is an argument
-    result = s.Pipeline(cloud, robot, T).run(s.Params())      # graphs, segments, the four plans, coverage
+    result = s.Pipeline(cloud, robot, T).run(s.Params())      # graphs, segments, the six plans, coverage
 
 Every error sldseg raises on purpose is a `SldsegError` (a ValueError).
 
@@ -40,7 +40,9 @@ _HOMES = {
     "plans.formats.programs": ("FORMATS", "write_program"),
     "plans.links": ("LinkParams", "plan_links"),
     "plans.motion": ("MotionParams", "Program", "Transition", "check_program"),
-    "plans.plan": ("Plan", "PlanParams", "plan_blasting"),
+    "plans.pass_plan": ("pass_waypoints",),
+    "plans.passes": ("PassParams", "segment_passes"),
+    "plans.plan": ("Plan", "PlanParams", "PathPoints", "plan_blasting"),
     "plans.verify": ("read_program", "verify_program"),
     "plans.waypoints": ("Waypoints", "check_robot", "plan_waypoints"),
     "robot.diagnose": ("Diagnosis", "diagnose", "diagnose_sld"),
@@ -81,7 +83,8 @@ __all__ = [
     "PairCriteria", "pair_criteria", "edge_masks", "combined_edges", "cluster", "segment_slds",
     # plans, their cost and coverage
     "Pipeline", "Result", "PlanParams", "Plan", "plan_blasting", "Rates", "PlanCost", "CoverageParams",
-    "CoverageReport", "plan_coverage", "Waypoints", "plan_waypoints",
+    "CoverageReport", "plan_coverage", "Waypoints", "plan_waypoints", "PassParams", "segment_passes",
+    "pass_waypoints", "PathPoints",
     # the program's motion, replayed as the controller runs it
     "MotionParams", "Program", "Transition", "check_program", "Executable", "executable_plan", "LinkParams",
     "plan_links", "read_program", "verify_program",

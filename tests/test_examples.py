@@ -48,11 +48,12 @@ def test_02_poses_and_why_some_fail():
     assert len(failed) == 3 and all(re.search(r"\d\.\d+ ?(m|°) [<>] ", line) for line in failed), out
 
 
-def test_03_segments_and_the_four_plans():
+def test_03_segments_and_the_plans():
     out = _run(EXAMPLES[2])
     for plan in ("boustrophedon", "segments_boustrophedon", "segments_graph_walk", "segments_optimised",
-                 "optimised_no_segments"):
-        assert re.search(rf"^  {plan} +cycle", out, re.M), (plan, out)
+                 "optimised_no_segments", "segments_passes"):
+        assert re.search(rf"^  {plan} +cycle .*\d+ % on target", out, re.M), (plan, out)
+    assert re.search(r"^exported: the fastest plan with at least 90% of the maintained area on target", out, re.M), out
     before, after = (int(x) for x in re.search(r"(\d+) -> (\d+) segments", out).groups())
     assert after > before
 
