@@ -11,8 +11,9 @@ Six plans of the same posed SLDs, the first five visiting every one once:
   isolated SLD) contiguous, by OR-Tools routing in two levels (``optimised_segments``),
   never worse than the best of the two above;
 - ``optimised_no_segments``: the order of least cycle time with no segmentation at all, by the
-  same solver given the wall time (c) took (at least the same time limit), warm-started from (a):
-  the control that shows what the planner gives without segments (left out above DENSE_LIMIT SLDs);
+  same solver given the wall time (c) took (at least the same time limit), from its own cheapest-arc
+  first solution (the baseline's order if it finds none in time): the control that shows what the
+  planner gives without segments (left out above DENSE_LIMIT SLDs);
 - ``segments_passes``: parallel passes over each segment spaced by the footprint (`passes`),
   posed along them (`pass_plan`), each segment's chain in one piece, linked like (b): the one
   plan whose waypoints are not the SLD centres (``Schedule.points``), left out without them.
@@ -44,7 +45,7 @@ from sldseg.core.plans.cost import (
     stream_rule,
     timed_cost,
 )
-from sldseg.core.plans.orders import optimised_path
+from sldseg.core.plans.orders import OrderError, optimised_path
 from sldseg.core.plans.passes import PassParams
 from sldseg.core.robot.joints import joint_differences
 from sldseg.core.segments.clustering import ISOLATED
@@ -357,17 +358,15 @@ def plan_blasting(centres: np.ndarray, normals: np.ndarray, q: np.ndarray, label
             optimised = make("segments_optimised", start.order)
         schedules["segments_optimised"] = optimised
         if len(posed) <= DENSE_LIMIT:
-            # Warm-started from the baseline's order, as (c) is from the segment plans: a solver that
-            # finds nothing within its budget (a loaded machine) keeps that order instead of failing.
-            baseline = np.asarray(schedules["boustrophedon"].order) if "boustrophedon" in schedules else None
-            initial = (np.searchsorted(posed, baseline) if baseline is not None
-                       and np.array_equal(np.sort(baseline), posed) else None)
             started = time.perf_counter()
             costs = step(posed)
             # The control gets the wall time (c) took, its step times and both levels included, so
             # the two are compared at one compute budget (at least the stated one).
             limit = max(budget, solver_seconds["segments_optimised"] - (time.perf_counter() - started))
-            path = optimised_path(costs, initial=initial, time_limit=limit, cancelled=cancelled)
+            try:  # from its own cheapest-arc start: warm-started from (a), it barely left (a)
+                path = optimised_path(costs, time_limit=limit, cancelled=cancelled)
+            except OrderError:  # nothing found in time (a loaded machine): the baseline's order
+                path = np.searchsorted(posed, np.asarray(schedules["boustrophedon"].order))
             schedules["optimised_no_segments"] = make("optimised_no_segments", posed[path])
             solver_seconds["optimised_no_segments"] = time.perf_counter() - started
     schedules = {name: schedules[name] for name in PLAN_NAMES if name in schedules}
