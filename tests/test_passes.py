@@ -144,3 +144,33 @@ def test_the_plans_table_gives_every_plan_its_coverage_and_the_file_why_its_defa
         assert row.endswith(f"| {shares} % |"), (name, row)
         assert metrics["plans"][name]["coverage"]["share_ok"] == summary["share_ok"]
     assert metrics["why"] == r.plan.why and "of the maintained area on target" in metrics["why"]
+
+
+def test_a_pass_plan_file_may_name_an_sld_many_times_but_no_sld_plan_may():
+    from sldseg.core.plans.formats.plan_file import PlanContext, plan_document
+    from sldseg.core.plans.formats.schema import SchemaError, check_plan
+    from sldseg.core.plans.plan import PathPoints, Plan, Schedule
+    from sldseg.core.robot.task import TaskParams
+    from sldseg.core.segments.clustering import ISOLATED
+    from tests.plan_documents import big_document
+
+    # An isolated SLD 0 whose run goes on, stream on, into a pass over SLD 1 (twice) and SLD 2.
+    m = 4
+    centres = np.c_[np.arange(m) * 0.04, np.zeros(m), np.zeros(m)]
+    normals, q = np.tile([0.0, 0.0, 1.0], (m, 1)), np.tile([0.1, -0.5, 0.5, 0.0, 0.3, 0.0], (m, 1))
+    points = PathPoints(centres, normals, q, np.full(m, SPEED), np.array([ISOLATED, 0, 0, 0]), np.array([0, 1, 1, 2]))
+    on = np.array([False, True, True, True])
+    t_s, cost = timed_cost(np.arange(m), on, centres, q, RATES)
+    labels = np.array([ISOLATED, 0, 0])
+    plan = Plan({"segments_passes": Schedule("segments_passes", np.arange(m), on, t_s, cost, points),
+                 "boustrophedon": Schedule("boustrophedon", np.arange(3), on[:3], t_s[:3], cost)},
+                "segments_passes", labels, RATES, True)
+    template = big_document(0)
+    ctx = PlanContext(n_points=10, centres=centres[:3], normals=normals[:3], q=q[:3], status_names=("ok",) * 3,
+                      params=Params(), task=TaskParams(), robot=template["robot"])
+    document = plan_document(plan, ctx)
+    assert [(r["kind"], r["sld_ids"]) for r in document["runs"]] == [("pass", [0, 1, 1, 2])]
+    check_plan(document)
+    document["runs"][0]["kind"] = "segment"  # the same ids in an SLD-centre run: refused
+    with pytest.raises(SchemaError, match="SLD 1 appears twice in the plan"):
+        check_plan(document)

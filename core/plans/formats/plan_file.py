@@ -104,11 +104,17 @@ def plan_document(plan: Plan, ctx: PlanContext, created: datetime | None = None,
     """
     chosen = plan.chosen
     w = chosen.waypoints(ctx.centres, ctx.normals, ctx.q, plan.labels)
-    segment_kind = "segment" if chosen.points is None else "pass"  # a pass plan's ids: the SLD each is nearest
+    passes = chosen.points is not None  # a pass plan's ids: the SLD each waypoint is nearest, repeated
+
+    def kind(sl: slice) -> str:
+        if passes:  # a run may go on from an isolated SLD into a pass
+            return "isolated" if np.all(w.segment[sl] == ISOLATED) else "pass"
+        return "isolated" if w.segment[sl.start] == ISOLATED else "segment"
+
     runs = [
         {
             "run": k,
-            "kind": "isolated" if w.segment[sl.start] == ISOLATED else segment_kind,
+            "kind": kind(sl),
             "segment": int(w.segment[sl.start]),
             "sld_ids": w.sld_id[sl].tolist(),
             "centres": w.centres[sl].tolist(),
