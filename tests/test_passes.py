@@ -174,3 +174,23 @@ def test_a_pass_plan_file_may_name_an_sld_many_times_but_no_sld_plan_may():
     document["runs"][0]["kind"] = "segment"  # the same ids in an SLD-centre run: refused
     with pytest.raises(SchemaError, match="SLD 1 appears twice in the plan"):
         check_plan(document)
+
+
+def test_the_pass_stage_reports_pass_by_pass_so_a_newer_request_can_stop_it(channel_result):
+    from sldseg.core.pipeline import Pipeline
+
+    cloud, robot, T, r = channel_result
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def progress(stage: str, fraction: float) -> None:
+        if stage == "passes":
+            seen.append(fraction)
+            if len(seen) == 5:
+                raise Stop
+
+    with pytest.raises(Stop):
+        Pipeline(cloud, robot, T).run(Params(), progress=progress)
+    assert len(seen) == 5 and seen == sorted(seen) and seen[-1] < 0.8  # stopped while posing its first segments

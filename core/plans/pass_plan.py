@@ -29,6 +29,8 @@ from sldseg.core.robot.placed import PlacedRobot
 from sldseg.core.robot.pose_types import SolverParams
 from sldseg.core.robot.task import TaskParams
 
+#: Share of `pass_waypoints`' progress that is posing (the rest is the speed balancing).
+POSING = 0.8
 #: Most registered points `balanced_speeds` replays the dose at (a seeded subset of more).
 BALANCE_POINTS = 200_000
 #: Largest factor one sweep of `balanced_speeds` changes a waypoint's speed by.
@@ -71,7 +73,9 @@ def pass_waypoints(points: np.ndarray, point_labels: np.ndarray, centres: np.nda
             continue
         mine = by_segment[bounds[s]:bounds[s + 1]]
         passes = segment_passes(points[mine], centres[ids], normals[ids], ids, radius, params, foreign)
-        got = _pose_chain(passes, q, aiming)
+        # Reported pass by pass: a caller cancels by raising from progress, so it is asked often.
+        done = None if progress is None else (lambda f, s=s: progress(POSING * (s + f) / n_segments))
+        got = _pose_chain(passes, q, aiming, done)
         if got is not None:
             c, n, qq, sld, spacing = got
             speed = pass_speed(rates.target, spacing)
@@ -79,16 +83,18 @@ def pass_waypoints(points: np.ndarray, point_labels: np.ndarray, centres: np.nda
             chains.append(offset + np.arange(len(c)))
             offset += len(c)
         if progress is not None:
-            progress((s + 1) / n_segments)
+            progress(POSING * (s + 1) / n_segments)
     points_out = PathPoints.concatenate(parts)
     if len(points_out) and params.balance_sweeps:
         points_out = balanced_speeds(points_out, chains, points, point_labels, normals, labels, rates,
-                                     params.balance_sweeps)
+                                     params.balance_sweeps,
+                                     None if progress is None else (lambda f: progress(POSING + (1 - POSING) * f)))
     return points_out, chains
 
 
 def balanced_speeds(path: PathPoints, chains: list[np.ndarray], points: np.ndarray, point_labels: np.ndarray,
-                    sld_normals: np.ndarray, labels: np.ndarray, rates: Rates, sweeps: int) -> PathPoints:
+                    sld_normals: np.ndarray, labels: np.ndarray, rates: Rates, sweeps: int,
+                    progress: Callable[[float], None] | None = None) -> PathPoints:
     """``path`` with its spot speeds scaled so the dose on each segment's own steel is the target.
 
     A footprint spreads across folds and onto neighbouring patches, so passes laid for their own
@@ -98,7 +104,7 @@ def balanced_speeds(path: PathPoints, chains: list[np.ndarray], points: np.ndarr
     test) and scales each waypoint's speed by the median dose of the points of its segment within μ
     of it over BALANCE_AIM × the target (by at most BALANCE_STEP either way; none near: unchanged),
     since the dose is time per area. The plan's own costing and coverage then judge the result like
-    any other plan's.
+    any other plan's. ``progress`` gets the fraction of sweeps done after each.
     """
     from sldseg.core.plans.coverage import blast_dose  # the numba kernels load only when asked
     from sldseg.core.plans.waypoints import Waypoints
@@ -123,7 +129,7 @@ def balanced_speeds(path: PathPoints, chains: list[np.ndarray], points: np.ndarr
     counts = np.bincount(ph, minlength=len(path))
     starts = np.r_[0, np.cumsum(counts)[:-1]]
     speed = path.speed.copy()
-    for _ in range(sweeps):
+    for sweep in range(sweeps):
         step = np.linalg.norm(np.diff(path.centres[order], axis=0), axis=1) / speed[order[1:]]
         dt = np.where(first[1:], first_disc_s, step)
         t = first_disc_s + np.concatenate([[0.0], np.cumsum(dt)])
@@ -135,6 +141,8 @@ def balanced_speeds(path: PathPoints, chains: list[np.ndarray], points: np.ndarr
         scale = np.minimum(_group_quantile(ranked, starts, counts, 0.5) / BALANCE_AIM,
                            _group_quantile(ranked, starts, counts, 0.1) / BALANCE_FLOOR)
         speed *= np.where(counts > 0, np.clip(scale, 1.0 / BALANCE_STEP, BALANCE_STEP), 1.0)
+        if progress is not None:
+            progress((sweep + 1) / sweeps)
     return dataclasses.replace(path, speed=speed)
 
 
@@ -151,12 +159,14 @@ def _group_quantile(ranked: np.ndarray, starts: np.ndarray, counts: np.ndarray, 
     return np.where(counts > 0, value, 1.0)
 
 
-def _pose_chain(passes, sld_q: np.ndarray, aiming: Aiming):
+def _pose_chain(passes, sld_q: np.ndarray, aiming: Aiming, progress: Callable[[float], None] | None = None):
     """Poses along one segment's chain of passes: (centres, normals, q, sld ids, row spacing) of the
-    posed waypoints in order, or None if none is."""
+    posed waypoints in order, or None if none is; ``progress`` gets the fraction done after each pass."""
     keep, poses, previous = [], [], None
     flat = [(p, k) for p in passes for k in range(len(p.centres))]
-    for p, k in flat:
+    for j, (p, k) in enumerate(flat):
+        if progress is not None and k == 0 and j:
+            progress(j / len(flat))
         centre, normal, sld = p.centres[k], p.normals[k], int(p.sld_ids[k])
         pose = None if previous is None else aiming.propagated(previous, centre, normal)
         if pose is None and np.isfinite(sld_q[sld]).all():
