@@ -102,7 +102,7 @@ def main(names: list[str]) -> None:
               f"(+{100 * (b1 / b0 - 1):.1f} %) | {splits} | {planned} | {unplanned} | {problems} | {cells[0]} | "
               f"{cells[1]} |")
     print()
-    print("| cloud | plan (s) | made runnable, 5 plans (s) | the default's LIN replay + links (s) | its replay per "
+    print("| cloud | plan (s) | made runnable, every plan (s) | the default's LIN replay + links (s) | its replay per "
           "1,000 waypoints (s) | plain straight check per 1,000 (s) | KRL export + verify (s) | ROS export + "
           "verify (s) |")
     print("|---|---:|---:|---|---:|---:|---:|---:|")
