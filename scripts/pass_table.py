@@ -50,7 +50,7 @@ def rows(path, base) -> list[str]:
                        f"| {100 * cov['share_under']:.0f}% | {100 * cov['share_over']:.0f}% "
                        f"| {cov['dose_median']:.2f} | {len(s.order):,} |")
         if plans is None:
-            out.append(f"| | (e) passes: layout and poses {r.seconds['passes']:.2f} s | | | | | | | | | |")
+            out.append(f"| | (e) passes: layout, poses, balancing {r.seconds['passes']:.2f} s | | | | | | | | | |")
     return out
 
 

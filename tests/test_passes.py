@@ -194,3 +194,13 @@ def test_the_pass_stage_reports_pass_by_pass_so_a_newer_request_can_stop_it(chan
     with pytest.raises(Stop):
         Pipeline(cloud, robot, T).run(Params(), progress=progress)
     assert len(seen) == 5 and seen == sorted(seen) and seen[-1] < 0.8  # stopped while posing its first segments
+
+
+@pytest.mark.parametrize("bad", [0.0, -1.0, float("nan"), float("inf")])
+def test_a_target_dose_that_is_no_dose_is_refused(bad):
+    from sldseg.core.plans.cost import CostError
+
+    with pytest.raises(CostError, match="target_dose must be a positive dose"):
+        Rates(radius=MU, velocity_limit=np.ones(6), acceleration_limit=np.ones(6), spot_speed=SPEED,
+              abrasive_per_metre=0.5, halt_overhead=2.0, configuration_change=1.0, target_dose=bad)
+    assert RATES.target == pytest.approx(target_dose(MU, SPEED))  # None: the nominal 1 / (2μ v)

@@ -19,6 +19,7 @@ over its first disc, so an isolated SLD is never free. Timing:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -62,6 +63,8 @@ class Rates:
                 raise CostError(f"{name} must be positive, got {getattr(self, name)!r}")
         if not self.halt_overhead >= 0 or not self.configuration_change > 0:
             raise CostError("halt_overhead must be >= 0 and configuration_change > 0")
+        if self.target_dose is not None and not (math.isfinite(self.target_dose) and self.target_dose > 0):
+            raise CostError(f"target_dose must be a positive dose (s/m²) or None, got {self.target_dose!r}")
         for name in ("velocity_limit", "acceleration_limit"):
             v = np.asarray(getattr(self, name), dtype=np.float64)
             if v.shape != (6,) or not np.all(v > 0):
