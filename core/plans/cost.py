@@ -125,18 +125,22 @@ class PlanCost:
 
 
 def stream_rule(a: np.ndarray, b: np.ndarray, centres: np.ndarray, normals: np.ndarray, q: np.ndarray,
-                params: Params, continuous: np.ndarray | None = None, blocked: PairSet | None = None) -> np.ndarray:
+                params: Params, continuous: np.ndarray | None = None, blocked: PairSet | None = None,
+                sld_of: np.ndarray | None = None) -> np.ndarray:
     """(k,) bool: may the stream stay on over the steps a[k] → b[k]?
 
     Only when the spot stays on one surface (the two SLDs are joined in the geometric graphs d
     and p: centres within τd, mean centre-to-plane distance within τp), the nozzle does not
     sweep (no joint moves more than its τq) and, when ``params.separate_across_surfaces``, no
     other surface stands between them (the pair is not in ``blocked``, the partition test's
-    cut pairs). centres, normals (n, 3); q (n, 6) rad.
+    cut pairs). centres, normals (n, 3); q (n, 6) rad. ``sld_of`` (n,): the SLD each point lies
+    nearest, when the points are not SLDs (a pass plan's waypoints): ``blocked`` is judged by those.
     """
     if len(a) == 0:
         return np.zeros(0, dtype=bool)
     _, d, p, dq = criteria_of(centres, normals, q, a, b, continuous)
+    if sld_of is not None:
+        a, b = sld_of[a], sld_of[b]
     return _stream_on(a, b, d, p, dq, params, blocked)
 
 

@@ -431,11 +431,8 @@ def pass_schedule(points: PathPoints, chains: list[np.ndarray], alone: np.ndarra
     runs += [Run(int(every.segment[len(points) + k]), np.array([len(points) + k])) for k in range(len(iso))]
     order = _concatenate(link_runs(runs, every.q, continuous))
     on = np.zeros(len(order), dtype=bool)
-    a, b = order[:-1], order[1:]
-    on[1:] = stream_rule(a, b, every.centres, every.normals, every.q, params, continuous)
-    if blocked is not None and params.separate_across_surfaces and len(blocked) and len(a):
-        sa, sb = every.sld_id[a], every.sld_id[b]
-        on[1:] &= (sa == sb) | ~blocked.contains(sa, sb)
+    on[1:] = stream_rule(order[:-1], order[1:], every.centres, every.normals, every.q, params, continuous, blocked,
+                         sld_of=every.sld_id)
     t_s, cost = timed_cost(order, on, every.centres, every.q, rates, continuous, speed=every.speed)
     return Schedule(name="segments_passes", order=order, stream_on=on, t_s=t_s, cost=cost, points=every)
 
