@@ -20,7 +20,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from sldseg.core.clouds.cloud import thinned
-from sldseg.core.plans.cost import Rates
+from sldseg.core.plans.cost import Rates, timed_cost
 from sldseg.core.plans.passes import PassParams, foreign_steel, pass_speed, segment_passes
 from sldseg.core.plans.plan import PathPoints
 from sldseg.core.robot.aims import Aiming, ReachBound
@@ -99,7 +99,8 @@ def balanced_speeds(path: PathPoints, chains: list[np.ndarray], points: np.ndarr
 
     A footprint spreads across folds and onto neighbouring patches, so passes laid for their own
     patch alone put 1.3-1.8x the target on a corrugated sheet's facets (their own share is 1.0-1.1x).
-    Each sweep replays every chain as one stream-on run (`coverage.blast_dose`, σ = μ) over the
+    Each sweep times every chain as one stream-on run by the cost model (`cost.timed_cost`) and
+    replays it (`coverage.blast_dose`, σ = μ) over the
     segments' registered points (at most BALANCE_POINTS of them, their SLDs' normals for the facing
     test) and scales each waypoint's speed by the median dose of the points of its segment within μ
     of it over BALANCE_AIM × the target (by at most BALANCE_STEP either way; none near: unchanged),
@@ -116,10 +117,10 @@ def balanced_speeds(path: PathPoints, chains: list[np.ndarray], points: np.ndarr
     if len(mine) == 0:
         return path
     pts, nrm, seg = points[mine], sld_normals[point_labels[mine]], labels[point_labels[mine]]
-    order = np.concatenate(chains)
-    first = np.zeros(len(order), dtype=bool)
-    first[np.cumsum([0, *[len(c) for c in chains[:-1]]])] = True
-    radius, first_disc_s, target = rates.radius, rates.first_disc_s, rates.target
+    order = np.arange(len(path))  # the chains lie one after another in ``path``
+    on = np.ones(len(path), dtype=bool)
+    on[[c[0] for c in chains]] = False
+    radius, target = rates.radius, rates.target
     # (point, waypoint) pairs within μ, over the same segment, grouped by waypoint.
     near = cKDTree(path.centres).query_ball_point(pts, radius)
     pk = np.repeat(np.arange(len(pts)), [len(h) for h in near])
@@ -130,12 +131,10 @@ def balanced_speeds(path: PathPoints, chains: list[np.ndarray], points: np.ndarr
     starts = np.r_[0, np.cumsum(counts)[:-1]]
     speed = path.speed.copy()
     for sweep in range(sweeps):
-        step = np.linalg.norm(np.diff(path.centres[order], axis=0), axis=1) / speed[order[1:]]
-        dt = np.where(first[1:], first_disc_s, step)
-        t = first_disc_s + np.concatenate([[0.0], np.cumsum(dt)])
-        w = Waypoints(q=path.q[order], t_s=t, stream_on=~first, run=np.cumsum(first) - 1, segment=path.segment[order],
-                      sld_id=path.sld_id[order], centres=path.centres[order], normals=path.normals[order])
-        ratio = blast_dose(pts, w, radius, first_disc_s, nrm) / target
+        t_s, _ = timed_cost(order, on, path.centres, path.q, rates, speed=speed)
+        w = Waypoints(q=path.q, t_s=t_s, stream_on=on, run=np.cumsum(~on) - 1, segment=path.segment,
+                      sld_id=path.sld_id, centres=path.centres, normals=path.normals)
+        ratio = blast_dose(pts, w, radius, rates.first_disc_s, nrm) / target
         r = ratio[pk]
         ranked = r[np.lexsort((r, ph))]  # each waypoint's doses, ascending, waypoint after waypoint
         scale = np.minimum(_group_quantile(ranked, starts, counts, 0.5) / BALANCE_AIM,
