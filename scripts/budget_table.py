@@ -13,22 +13,18 @@ from __future__ import annotations
 
 import argparse
 
-from sldseg.app.cli_serve import SCANS, SCENES
+from pass_table import CLOUDS, robot_base  # the same clouds and bases (run from scripts/, like every script)
+
 from sldseg.core.clouds.cloud import load_cloud
 from sldseg.core.params import Params
 from sldseg.core.pipeline import Pipeline, stream_cuts
 from sldseg.core.plans.plan import PlanParams, plan_blasting
-from sldseg.core.robot.model import Robot, base_pose
-from sldseg.core.robot.placement import sidecar_base
-
-CLOUDS = [(SCENES / f"{name}.ply", None) for name in ("channel", "corrugated", "ribbed_girder")] + [
-    (SCANS / "scanned_panel_with_hole.ply", (-0.2, 0.07, 0.0, 1.5707963267948966)),
-    (SCANS / "steel_beams_tls.txt", (-1.2, 18.5, 4.9, 0.0))]
+from sldseg.core.robot.model import Robot
 
 
 def rows(path, base, budgets: list[float], robot: Robot) -> list[str]:
     cloud = load_cloud(path)
-    T = sidecar_base(path) if base is None else base_pose(*base)
+    T = robot_base(path, base)
     r = Pipeline(cloud, robot, T).run(Params(), optimise=False)
     out = []
     for budget in budgets:

@@ -13,6 +13,8 @@ dose 1 / (2μ v): the stream-on time any plan needs to put the mean dose on targ
 
 from __future__ import annotations
 
+import numpy as np
+
 from sldseg.app.cli_serve import SCANS, SCENES
 from sldseg.core.clouds.cloud import load_cloud
 from sldseg.core.params import Params
@@ -26,12 +28,19 @@ from sldseg.core.robot.placement import sidecar_base
 CLOUDS = [(SCENES / f"{name}.ply", None) for name in ("channel", "corrugated", "ribbed_girder")] + [
     (SCANS / "scanned_panel_with_hole.ply", (-0.2, 0.07, 0.0, 1.5707963267948966)),
     (SCANS / "steel_beams_tls.txt", (-1.2, 18.5, 4.9, 0.0))]
+"""The clouds the README's tables measure: the demo scenes at their stored bases, the real scans at
+the bases the tests use (x, y, z m, yaw rad); `scripts/budget_table.py` measures the same."""
+
+
+def robot_base(path, base) -> np.ndarray:
+    """(4, 4) the base a cloud of CLOUDS is planned at."""
+    return sidecar_base(path) if base is None else base_pose(*base)
 CONTROL = PassParams(spacing_per_radius=1.0)
 
 
 def rows(path, base) -> list[str]:
     cloud = load_cloud(path)
-    T = sidecar_base(path) if base is None else base_pose(*base)
+    T = robot_base(path, base)
     out = []
     for passes, plans in ((PassParams(), None), (CONTROL, ("segments_passes",))):
         pipeline = Pipeline(cloud, Robot.default(), T, plan_params=PlanParams(passes=passes))
