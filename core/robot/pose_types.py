@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from enum import IntEnum
 
 import numpy as np
 
 from sldseg.core.errors import SldsegError
+from sldseg.core.params import TABLE1_TAU_Q_DEG
 from sldseg.core.robot.ik import IKParams
 
 
@@ -69,6 +71,17 @@ class SolverParams:
     joint 4 or 1 (`consistency.smooth_patches`), before the per-SLD sweeps."""
     jump: float = 1.0
     """A joint move (rad) to a neighbour's pose above which a pose is reconsidered."""
+    field_sweeps: int = 8
+    """Sweeps of `pose_field.pose_field` after the search (0: none), re-posing each SLD towards its
+    same-face neighbours' poses."""
+    field_weights: tuple[float, ...] = tuple(math.radians(d) for d in TABLE1_TAU_Q_DEG)
+    """Joint differences (rad) the pose field keeps same-face neighbours within: Table 1's τq,
+    fixed here so that moving the τq sliders does not re-pose."""
+    field_radius: float = 0.10
+    """Same-face neighbours for the pose field lie within this (m): 2.5 Table 1 μ ..."""
+    field_angle: float = math.radians(30.0)
+    """... with normals within this (rad): one surface, curved or noisy (at 10° a real scan's panel
+    falls apart into pieces the field keeps apart: its baseline then halted 88 times against 50)."""
     distinct_tolerance: float = 0.3
     """Two solutions are distinct when some joint differs by more than this (rad)."""
     octree_resolution: float = 0.02

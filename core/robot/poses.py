@@ -32,6 +32,7 @@ from sldseg.core.robot.consistency import preferred_streams
 from sldseg.core.robot.environment import Environment
 from sldseg.core.robot.model import Robot
 from sldseg.core.robot.placed import PlacedRobot
+from sldseg.core.robot.pose_field import pose_field
 from sldseg.core.robot.pose_pool import PosePool
 from sldseg.core.robot.pose_types import STATUS_NAMES, Discs, PoseError, Poses, SolverParams, Status
 from sldseg.core.robot.region_search import smooth_poses, solve_region
@@ -112,6 +113,8 @@ def select_poses(slds: object, robot: Robot, T_world_base: np.ndarray, environme
             q, st = q_out[comp], status[comp]
             smooth_poses(q, st, np.argsort(rank[comp], kind="stable"), nbrs, centres[comp], normals[comp], aiming, band)
             q_out[comp] = q
+    if solver.field_sweeps:
+        q_out[:, 0], _ = pose_field(centres, normals, q_out[:, 0], status == Status.OK, order, arm, env, task, solver)
     standoff, angle = aim_of(arm, q_out[:, 0], centres, normals)
     return Poses(q_out[:, 0].copy(), status, q_out, standoff, angle, order)
 
