@@ -6,7 +6,8 @@ These tests check that (a) the poses and statuses on the demo scenes and the bun
 those of the code before the early exits, stored in tests/data/poses_reference.npz (written by
 `python tests/test_poses_speed.py --write` from the code before the change), (b) the prober
 never calls an aim doomed whose converged pose is free, and (c) with the prober switched off
-(the path before) the answers on a scene with many hidden discs are the same.
+(the path before) the answers on a scene with many hidden discs are the same. All of it is of the
+search (`SEARCH`): the pose field that follows it re-poses SLDs on purpose (tests/test_pose_field.py).
 """
 
 from __future__ import annotations
@@ -30,6 +31,8 @@ from tests.robot_checks import independent_aim, independent_self_collision, poin
 
 ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = ROOT / "tests" / "data" / "poses_reference.npz"
+#: The search alone, without the pose field after it: what the reference holds.
+SEARCH = SolverParams(field_sweeps=0)
 CASES = ("channel", "corrugated", "ribbed_girder", "panel", "beams")
 
 
@@ -67,7 +70,7 @@ def reference():
 def test_same_answers_as_before(name, reference):
     slds, robot, T, env = case(name)
     np.testing.assert_allclose(slds.centres, reference[f"{name}_centres"], atol=1e-5)  # same inputs
-    p = select_poses(slds, robot, T, env)
+    p = select_poses(slds, robot, T, env, solver=SEARCH)
     ref_q, ref_status = reference[f"{name}_q"], reference[f"{name}_status"]
     same = (p.status == ref_status) & (np.isnan(p.q).all(1) == np.isnan(ref_q).all(1))
     ok = same & (p.status == Status.OK)
@@ -105,10 +108,10 @@ def _plate_scene():
 def test_prober_off_gives_same_answers(monkeypatch):
     robot = Robot.default()
     discs, env = _plate_scene()
-    new = select_poses(discs, robot, np.eye(4), env)
+    new = select_poses(discs, robot, np.eye(4), env, solver=SEARCH)
     assert (new.status == Status.ENVIRONMENT_COLLISION).sum() > 5  # the early exit has work to do
     monkeypatch.setattr(region_search_mod, "nozzle_prober", lambda *a, **k: None)
-    old = select_poses(discs, robot, np.eye(4), env)
+    old = select_poses(discs, robot, np.eye(4), env, solver=SEARCH)
     np.testing.assert_array_equal(new.status, old.status)
     np.testing.assert_array_equal(np.isnan(new.q), np.isnan(old.q))
     ok = new.ok
@@ -144,7 +147,7 @@ def write_reference() -> None:
     out = {}
     for name in CASES:
         slds, robot, T, env = case(name)
-        p = select_poses(slds, robot, T, env)
+        p = select_poses(slds, robot, T, env, solver=SEARCH)
         out[f"{name}_q"], out[f"{name}_status"] = p.q, p.status
         out[f"{name}_centres"] = slds.centres.astype(np.float32)
         print(name, len(slds.centres), p.counts())

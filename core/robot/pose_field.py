@@ -51,6 +51,11 @@ BRANCH = 4.0
 ITERATIONS, MAX_STEP = 15, 0.3
 #: Weight of the summed squared weighted differences against the count of disagreeing neighbours.
 TIE = 1e-3
+#: Least lowering of the energy a new pose must bring: below it a change is rounding, and taking it
+#: would make the answer depend on the frame the scene is given in.
+MIN_GAIN = 1e-5
+#: A joint move (rad) between neighbours across a fold that counts as a configuration change.
+JUMP = 1.0
 #: Rounds of relaxing, then checking the changed poses and holding those that fail.
 ROUNDS = 2
 #: How far inside its bound a held stand-off (m) or incidence cosine is put, so rounding cannot leave it.
@@ -60,28 +65,47 @@ FALLBACK_AIMS = 6
 
 
 def field_neighbours(centres: np.ndarray, normals: np.ndarray, posed: np.ndarray, radius: float,
-                     max_angle: float, k: int = 16) -> np.ndarray:
-    """(m, k) each posed SLD's posed neighbours on its own surface: centres within `radius` (m),
-    normals within `max_angle` (rad), nearest first, padded with m."""
+                     max_angle: float, fold_angle: float, k: int = 16) -> tuple[np.ndarray, np.ndarray]:
+    """Each posed SLD's posed neighbours, centres within `radius` (m), nearest first, padded with m:
+    (m, k) those on its own surface (normals within `max_angle`, rad) and (m, k) those across a fold
+    (normals further apart, but within `fold_angle`: not the other face of a plate)."""
     m = len(centres)
     if m < 2:
-        return np.full((m, 1), m, dtype=np.int64)
-    _, nb = cKDTree(centres).query(centres, k=min(k, m - 1) + 1, distance_upper_bound=radius)
-    nb = np.asarray(nb, dtype=np.int64).reshape(m, -1)[:, 1:]
+        return np.full((m, 1), m, dtype=np.int64), np.full((m, 1), m, dtype=np.int64)
+    # A few more than k, ordered by distance rounded to a nanometre and then index: on a regular
+    # grid many are equally far, and the KD-tree's order of equals depends on rounding.
+    dist, nb = cKDTree(centres).query(centres, k=min(2 * k + 8, m - 1) + 1, distance_upper_bound=radius)
+    dist, nb = np.asarray(dist).reshape(m, -1), np.asarray(nb, dtype=np.int64).reshape(m, -1)
+    nb = np.where(nb == np.arange(m)[:, None], m, nb)  # not its own neighbour
+    rank = np.lexsort((nb, np.where(nb < m, np.round(dist, 9), np.inf)), axis=1)
+    nb = np.take_along_axis(nb, rank, axis=1)
     safe = np.where(nb < m, nb, 0)
+    cosine = np.einsum("ij,ikj->ik", normals, normals[safe])
     keep = (nb < m) & posed[safe] & posed[:, None]
-    keep &= np.einsum("ij,ikj->ik", normals, normals[safe]) >= math.cos(max_angle)
-    return np.where(keep, nb, m)
+    same = keep & (cosine >= math.cos(max_angle))
+    fold = keep & ~same & (cosine >= math.cos(fold_angle))
+    return _first(nb, same, k, m), _first(nb, fold, k, m)
 
 
-def disagreements(q: np.ndarray, nbrs: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """(m,) how many neighbours (nbrs (m, k), padded with m) each pose of q (m, 6) differs from by
-    more than weights (6,) in some joint, whole turns aside."""
+def _first(nb: np.ndarray, keep: np.ndarray, k: int, m: int) -> np.ndarray:
+    """(m, k) the first k entries of each row of nb where keep, in order, padded with m."""
+    rank = np.argsort(~keep, axis=1, kind="stable")[:, :k]
+    return np.where(np.take_along_axis(keep, rank, axis=1), np.take_along_axis(nb, rank, axis=1), m)
+
+
+def disagreements(q: np.ndarray, nbrs: np.ndarray, folds: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """(m,) per pose of q (m, 6): how many of its neighbours on its surface (nbrs (m, k), padded with
+    m) it differs from by more than weights (6,) in some joint, plus how many across a fold
+    (folds (m, k)) it differs from by more than `JUMP` (a configuration change), whole turns aside."""
+    return _over(q, nbrs, weights) + _over(q, folds, np.full(6, JUMP))
+
+
+def _over(q: np.ndarray, nbrs: np.ndarray, limit: np.ndarray) -> np.ndarray:
     m = len(q)
     has = nbrs < m
     d = q[np.where(has, nbrs, 0)] - q[:, None, :]
     d = np.abs(d - 2 * math.pi * np.round(d / (2 * math.pi)))
-    return ((d > weights).any(axis=2) & has).sum(axis=1)
+    return ((d > limit).any(axis=2) & has).sum(axis=1)
 
 
 def pose_field(centres: np.ndarray, normals: np.ndarray, q: np.ndarray, posed: np.ndarray, order: np.ndarray,
@@ -100,7 +124,8 @@ def pose_field(centres: np.ndarray, normals: np.ndarray, q: np.ndarray, posed: n
     if m == 0 or sweeps <= 0 or chain is None:
         return q, 0
     posed = np.asarray(posed, dtype=bool)
-    nbrs = field_neighbours(centres, normals, posed, solver.field_radius, solver.field_angle)
+    nbrs, folds = field_neighbours(centres, normals, posed, solver.field_radius, solver.field_angle,
+                                   solver.field_fold_angle)
     R_bw, t_bw = arm.T_base_world[:3, :3], arm.T_base_world[:3, 3]
     centres_b = np.ascontiguousarray(centres @ R_bw.T + t_bw)
     normals_b = np.ascontiguousarray(normals @ R_bw.T)
@@ -127,13 +152,14 @@ def pose_field(centres: np.ndarray, normals: np.ndarray, q: np.ndarray, posed: n
 
     before = q.copy()
     held = ~posed
-    _regrow(q, held, nbrs, centres, centres_b, normals_b, kinematics, checked, aimed)
-    _relax_checked(q, held, posed & (nbrs < m).any(axis=1), nbrs, order, centres_b, normals_b, kinematics, sweeps,
-                   checked)
+    _regrow(q, held, nbrs, folds, centres, centres_b, normals_b, kinematics, checked, aimed)
+    _relax_checked(q, held, posed & (nbrs < m).any(axis=1), nbrs, folds, order, centres_b, normals_b, kinematics,
+                   sweeps, checked)
     return q, int((np.abs(q - before) > 0).any(axis=1).sum())
 
 
-def _relax_checked(q: np.ndarray, held: np.ndarray, active: np.ndarray, nbrs: np.ndarray, order: np.ndarray,
+def _relax_checked(q: np.ndarray, held: np.ndarray, active: np.ndarray, nbrs: np.ndarray, folds: np.ndarray,
+                   order: np.ndarray,
                    centres_b: np.ndarray, normals_b: np.ndarray, kinematics: tuple, sweeps: int, checked) -> None:
     """Rounds of `_relax` on q (m, 6) in place, each followed by `checked(i, pose)` of every changed
     pose: one that fails goes back to its last valid pose and is held (`held` (m,) bool, in place)."""
@@ -141,7 +167,7 @@ def _relax_checked(q: np.ndarray, held: np.ndarray, active: np.ndarray, nbrs: np
     valid = q.copy()
     for _ in range(ROUNDS):
         changed = np.zeros(m, dtype=bool)
-        _relax(q, held, active, nbrs, order, centres_b, normals_b, *kinematics, sweeps, changed)
+        _relax(q, held, active, nbrs, folds, order, centres_b, normals_b, *kinematics, sweeps, changed)
         failed = np.array([i for i in np.nonzero(changed)[0] if not checked(i, q[i])], dtype=np.int64)
         changed[failed] = False
         valid[changed] = q[changed]
@@ -155,8 +181,8 @@ def _relax_checked(q: np.ndarray, held: np.ndarray, active: np.ndarray, nbrs: np
         active &= ~held
 
 
-def _regrow(q: np.ndarray, held: np.ndarray, nbrs: np.ndarray, centres: np.ndarray, centres_b: np.ndarray,
-            normals_b: np.ndarray, kinematics: tuple, checked, aimed) -> None:
+def _regrow(q: np.ndarray, held: np.ndarray, nbrs: np.ndarray, folds: np.ndarray, centres: np.ndarray,
+            centres_b: np.ndarray, normals_b: np.ndarray, kinematics: tuple, checked, aimed) -> None:
     """One branch per face: each connected part of the same-face graph re-grown (`_flood`) from the
     root, of five (the ends of its two principal axes and its middle), that leaves the fewest
     disagreeing neighbour pairs; the grown poses are checked (one that fails keeps its old pose)
@@ -170,27 +196,28 @@ def _regrow(q: np.ndarray, held: np.ndarray, nbrs: np.ndarray, centres: np.ndarr
     for ids in _grouped(labels):
         if len(ids) < 2 or held[ids].all():
             continue
-        before = disagreements(q, nbrs, w)[ids].sum()
+        before = disagreements(q, nbrs, folds, w)[ids].sum()
         if before == 0:
             continue
         x = centres[ids] - centres[ids].mean(axis=0)
         axes = np.linalg.svd(x, full_matrices=False)[2][:2]
         ends = [ids[f(x @ a)] for a in axes for f in (np.argmin, np.argmax)]
         best = None
-        for root in [*ends, ids[np.argmin(np.linalg.norm(x, axis=1))]]:
+        # Sorted, so that a tie goes to the same root in every frame (an axis's sign is arbitrary).
+        for root in sorted({*ends, ids[np.argmin(np.linalg.norm(x, axis=1))]}):
             if held[root]:
                 continue
             grown, poses = _flood(q, held, nbrs, root, root, centres_b, normals_b, *kinematics)
             trial = q.copy()
             trial[grown] = poses
-            e = disagreements(trial, nbrs, w)[ids].sum()
+            e = disagreements(trial, nbrs, folds, w)[ids].sum()
             if best is None or e < best[0]:
                 best = (e, grown, poses)
         if best is None or best[0] >= before:
             continue
         trial = q.copy()
         _grow_checked(trial, held, nbrs, best[1][0], centres_b, normals_b, kinematics, checked, aimed)
-        if disagreements(trial, nbrs, w)[ids].sum() < before:
+        if disagreements(trial, nbrs, folds, w)[ids].sum() < before:
             q[ids] = trial[ids]
 
 
@@ -298,6 +325,18 @@ def _turned(x, ref, lower, upper):
         hi = math.floor((upper[j] - x[j]) / two_pi + 1e-12)
         out[j] = x[j] + two_pi * min(max(k, lo), hi)
     return out
+
+
+@numba.njit(cache=True)
+def _jumps(x, F, f):
+    """How many of the poses F[:f] (f, 6) across a fold x (6,) differs from by more than JUMP."""
+    n = 0
+    for t in range(f):
+        for j in range(6):
+            if abs(F[t, j] - x[j]) > JUMP:
+                n += 1
+                break
+    return n
 
 
 @numba.njit(cache=True)
@@ -422,6 +461,8 @@ def _project(q0, qbar, c, n, w2, lower, upper, rot, trans, axes, tool_r, tool_t,
             if not (s_min <= s <= s_max and cosine >= cos_max
                     and math.sqrt(off0 * off0 + off1 * off1 + off2 * off2) <= aim_tol):
                 return q0, False
+            for j in range(6):  # the last step too: convergence is quadratic, so this is near exact
+                q[j] = min(max(q[j] + dq[j], lower[j]), upper[j])
             return q, True
         for j in range(6):
             q[j] = min(max(q[j] + dq[j], lower[j]), upper[j])
@@ -457,14 +498,16 @@ def _solve_in_place(A, b, r):
 
 
 @numba.njit(cache=True)
-def _relax(q, held, active, nbrs, order, centres, normals, w, lower, upper, rot, trans, axes, tool_r, tool_t,
+def _relax(q, held, active, nbrs, folds, order, centres, normals, w, lower, upper, rot, trans, axes, tool_r, tool_t,
            s_min, s_max, cos_max, aim_tol, sweeps, changed):
     """Sweeps of the field over q (m, 6) in place (base frame centres, normals (m, 3)); marks
     `changed` (m,). Visits, in `order`, SLDs active and not held; a change activates the SLD and
     its neighbours for the next sweep."""
     m, k = nbrs.shape
+    kf = folds.shape[1]
     w2 = w * w
     Q = np.empty((k, 6))
+    F = np.empty((kf, 6))
     spread = np.empty(k)
     active = active.copy()
     for _ in range(sweeps):
@@ -483,13 +526,19 @@ def _relax(q, held, active, nbrs, order, centres, normals, w, lower, upper, rot,
                     r += 1
             if r == 0:
                 continue
+            f = 0
+            for t in range(kf):
+                j = folds[i, t]
+                if j < m:
+                    F[f] = _turned(q[j], qi, lower, upper)
+                    f += 1
             for t in range(r):
                 s = 0.0
                 for j in range(5):  # joint 6 is the roll: no branch of its own
                     s = max(s, abs(Q[t, j] - qi[j]) / w[j])
                 spread[t] = s
             best = qi
-            best_e = _energy(qi, Q, r, w, TIE)
+            best_e = _energy(qi, Q, r, w, TIE) + _jumps(qi, F, f)
             found = False
             # Proposal 0: the own branch, from qi. Proposal 1: across the seam, from its nearest pose.
             far = -1
@@ -519,8 +568,8 @@ def _relax(q, held, active, nbrs, order, centres, normals, w, lower, upper, rot,
                 if not ok:
                     continue
                 x = _turned(x, qi, lower, upper)
-                e = _energy(x, Q, r, w, TIE)
-                if e < best_e - 1e-12:
+                e = _energy(x, Q, r, w, TIE) + _jumps(x, F, f)
+                if e < best_e - MIN_GAIN:
                     best, best_e, found = x, e, True
             if found:
                 q[i] = best
@@ -530,6 +579,9 @@ def _relax(q, held, active, nbrs, order, centres, normals, w, lower, upper, rot,
                 for t in range(k):
                     if nbrs[i, t] < m:
                         next_active[nbrs[i, t]] = True
+                for t in range(kf):
+                    if folds[i, t] < m:
+                        next_active[folds[i, t]] = True
         active = next_active
         if not moved:
             break

@@ -81,7 +81,10 @@ class SolverParams:
     """Same-face neighbours for the pose field lie within this (m): 2.5 Table 1 μ ..."""
     field_angle: float = math.radians(30.0)
     """... with normals within this (rad): one surface, curved or noisy (at 10° a real scan's panel
-    falls apart into pieces the field keeps apart: its baseline then halted 88 times against 50)."""
+    falls apart into pieces the field keeps apart: its baseline then halted 88 times against 50). Across
+    a fold, to normals within `field_fold_angle`, the field keeps neighbours within 1 rad (no
+    configuration change) instead."""
+    field_fold_angle: float = math.radians(100.0)
     distinct_tolerance: float = 0.3
     """Two solutions are distinct when some joint differs by more than this (rad)."""
     octree_resolution: float = 0.02
