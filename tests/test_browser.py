@@ -1,7 +1,7 @@
 """End to end: the real server in headless Chromium (Debian's), driven by Playwright.
 
 Starts ``sldseg serve`` on a free port, waits for the scene, checks the 3D canvas is drawn,
-moves the τd slider and sees the segment count change, exports the plan and validates it,
+moves the τp slider and sees the segment count change, exports the plan and validates it,
 and saves a screenshot (tests' output folder and test-output/app.png).
 """
 
@@ -119,12 +119,12 @@ def test_the_app_computes_tunes_and_exports(server, page, tmp_path):
     page.get_by_role("option").first.click()
     page.locator("text=/poses of segment 1/").first.wait_for(timeout=10_000)
 
-    # Move τd to its maximum: segments merge and the segment count changes. (Its minimum cuts the
-    # corrugated scene into 1,700 single-disc runs, whose runnable program takes minutes to make.)
-    slider_id = page.locator("label", has_text="τd centres (m)").get_attribute("for")
+    # Move τp to its minimum: segments split and the segment count changes. (With one pose field the
+    # corrugated sheet's 19 segments end at its folds, so τd's maximum no longer merges any.)
+    slider_id = page.locator("label", has_text="τp planes (m)").get_attribute("for")
     thumb = page.locator(f'[id="{slider_id}"] [role=slider]')
     thumb.focus()
-    thumb.press("End")
+    thumb.press("Home")
     deadline = time.monotonic() + 30
     while segment_count(page) == before and time.monotonic() < deadline:
         time.sleep(0.2)
@@ -146,7 +146,7 @@ def test_the_app_computes_tunes_and_exports(server, page, tmp_path):
     assert plans, "no plan written on the server"
     plan = load_plan(plans[-1])
     assert plan["n_segments"] == after
-    assert abs(plan["params"]["tau_d"] - 0.5) < 1e-9
+    assert abs(plan["params"]["tau_p"] - 0.002) < 1e-9
     default = plan["metrics"]["default"]
     assert len(plan["runs"]) == plan["metrics"]["plans"][default]["runs"]  # the exported plan is the default
     if all(run["kind"] != "pass" for run in plan["runs"]):  # an SLD-centre plan visits every posed SLD once

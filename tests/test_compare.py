@@ -25,11 +25,11 @@ CHANNEL = SCENES / "channel.ply"  # core.simulation.scenes.channel, scanned: 601
 
 @pytest.fixture(scope="module")
 def two():
-    """Snapshots of the channel planned at Table 1 and at τd = 0.1 m, and both results."""
+    """Snapshots of the channel planned at Table 1 and at τd = 0.06 m (5 segments against 7), and both results."""
     robot = Robot.default()
     pipeline = Pipeline(load_cloud(CHANNEL), robot, sidecar_base(CHANNEL))
     a = pipeline.run(Params())
-    b = pipeline.run(dataclasses.replace(Params(), tau_d=0.1))
+    b = pipeline.run(dataclasses.replace(Params(), tau_d=0.06))
     T = pipeline.T_world_base
     return snapshot(a, pipeline.task, T), snapshot(b, pipeline.task, T), a, b
 
@@ -72,8 +72,8 @@ def test_a_metric_equal_on_both_sides_shows_no_change(two):
 def test_the_settings_rows_are_exactly_the_changed_fields(two):
     pinned, current, *_ = two
     (tau_d,) = [r for r in compare_rows(pinned, current) if r.kind == "setting"]
-    assert (tau_d.name, tau_d.unit, tau_d.pinned, tau_d.current) == ("τd centres", "m", 0.2, 0.1)
-    assert "| **τd centres (m)** | 0.200 | 0.100 | -0.100 |" in compare_table(compare_rows(pinned, current))
+    assert (tau_d.name, tau_d.unit, tau_d.pinned, tau_d.current) == ("τd centres", "m", 0.2, 0.06)
+    assert "| **τd centres (m)** | 0.200 | 0.060 | -0.140 |" in compare_table(compare_rows(pinned, current))
     T = pinned.T_world_base.copy()
     T[0, 3] += 0.25
     tau_q = list(pinned.params.tau_q)
@@ -129,11 +129,11 @@ def test_a_pin_stays_while_the_taus_move_and_the_current_column_follows(app):
     assert panel.pin() and not panel.clear_button.disabled
     pinned = shown_values(first)
     assert {name: cells[0] for name, cells in table(panel.table.content).items()} == pinned
-    move(app, tau_d=0.1)
+    move(app, tau_d=0.06)
     rows = table(panel.table.content)
     second = app.shown
-    assert second.result.params.tau_d == 0.1 and second.result.n_segments != first.result.n_segments
-    assert rows["τd centres (m)"] == ("0.200", "0.100", "-0.100")
+    assert second.result.params.tau_d == 0.06 and second.result.n_segments != first.result.n_segments
+    assert rows["τd centres (m)"] == ("0.200", "0.060", "-0.140")
     metrics = {name: cells for name, cells in rows.items() if name != "τd centres (m)"}
     assert {name: cells[0] for name, cells in metrics.items()} == pinned
     assert {name: cells[1] for name, cells in metrics.items()} == shown_values(second)

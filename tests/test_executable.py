@@ -98,7 +98,8 @@ def test_a_runnable_plan_of_a_real_scene_replays_as_check_program_does(robot):
     from sldseg.core.pipeline import Pipeline
     from sldseg.core.robot.placement import sidecar_base
 
-    path = bundled("scenes", "channel.ply")
+    # The girder: on the channel one pose field leaves no run that a LIN would take off its joints.
+    path = bundled("scenes", "ribbed_girder.ply")
     T = sidecar_base(path)
     pipeline = Pipeline(load_cloud(path), robot, T)
     r = pipeline.run(Params(), optimise=False)

@@ -28,7 +28,7 @@ def test_plan_without_base_uses_the_sidecar_and_says_so(tmp_path, capsys):
     assert main(["plan", str(CHANNEL), "--out", str(tmp_path), "--solver-seconds", "0.5"]) == 0
     out = capsys.readouterr().out
     assert "robot base        (-0.450, 0.000, 0.000) m, yaw 0.0 deg, from channel.base.json" in out
-    assert "SLDs              601, with a pose 534" in out and "segments          4," in out
+    assert "SLDs              601, with a pose 534" in out and "segments          5," in out
     plan = json.loads((tmp_path / "plan.json").read_text())
     np.testing.assert_array_equal(plan["robot"]["T_world_base"], sidecar_base(CHANNEL))
 
