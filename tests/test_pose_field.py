@@ -157,3 +157,22 @@ def test_field_on_the_ribbed_girder():
     assert len(changed) > 0.5 * after.ok.sum()
     assert_valid(robot, T, after.take(changed), Discs(slds.centres[changed], slds.normals[changed]), cloud.points,
                  clearance_every=5)
+
+
+def test_progress_covers_the_field_and_cancels_it(wall):
+    from sldseg.core.robot.poses import SEARCH_SHARE
+
+    robot, T, discs, pts = wall
+    seen = []
+    select_poses(discs, robot, T, pts, progress=seen.append)
+    assert seen == sorted(seen) and seen[-1] == 1.0 and any(SEARCH_SHARE < f < 1.0 for f in seen)
+
+    class Stop(Exception):
+        pass
+
+    def stop_in_the_field(f):
+        if f > SEARCH_SHARE:
+            raise Stop
+
+    with pytest.raises(Stop):
+        select_poses(discs, robot, T, pts, progress=stop_in_the_field)

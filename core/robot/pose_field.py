@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 
 import numba
 import numpy as np
@@ -62,6 +63,8 @@ ROUNDS = 2
 INSIDE = 1e-6
 #: Candidate aims tried, nearest the neighbour's stream first, where a grown pose fails its checks.
 FALLBACK_AIMS = 6
+#: The share of the work (for progress) that re-growing takes; relaxing takes the rest.
+REGROW_SHARE = 0.6
 
 
 def field_neighbours(centres: np.ndarray, normals: np.ndarray, posed: np.ndarray, radius: float,
@@ -109,14 +112,16 @@ def _over(q: np.ndarray, nbrs: np.ndarray, limit: np.ndarray) -> np.ndarray:
 
 
 def pose_field(centres: np.ndarray, normals: np.ndarray, q: np.ndarray, posed: np.ndarray, order: np.ndarray,
-               arm: PlacedRobot, env: Environment, task: TaskParams, solver: SolverParams) -> tuple[np.ndarray, int]:
+               arm: PlacedRobot, env: Environment, task: TaskParams, solver: SolverParams,
+               progress: Callable[[float], None] | None = None) -> tuple[np.ndarray, int]:
     """Poses (m, 6) rad re-chosen towards their same-face neighbours', and how many changed.
 
     centres, normals (m, 3) world; q (m, 6) valid poses where `posed` (m,) bool (others are left
     as they are); SLDs are visited in `order` (m,). From `solver`: field_weights (the joint
     thresholds W is made of), field_radius and field_angle (who counts as a same-face neighbour,
     `field_neighbours`), field_sweeps (sweeps per round; 0: poses unchanged), ik (the fallback
-    solves). A robot that is not six revolute joints in series keeps its poses.
+    solves). A robot that is not six revolute joints in series keeps its poses. progress, if given, is
+    called now and then with the fraction done; an exception it raises stops the work.
     """
     q = np.array(q, dtype=np.float64)
     m, sweeps = len(q), solver.field_sweeps
@@ -152,9 +157,14 @@ def pose_field(centres: np.ndarray, normals: np.ndarray, q: np.ndarray, posed: n
 
     before = q.copy()
     held = ~posed
-    _regrow(q, held, nbrs, folds, centres, centres_b, normals_b, kinematics, checked, aimed)
+    report = progress or (lambda f: None)
+    report(0.0)
+    _regrow(q, held, nbrs, folds, centres, centres_b, normals_b, kinematics, checked, aimed,
+            lambda f: report(REGROW_SHARE * f))
+    report(REGROW_SHARE)
     _relax_checked(q, held, posed & (nbrs < m).any(axis=1), nbrs, folds, order, centres_b, normals_b, kinematics,
                    sweeps, checked)
+    report(1.0)
     return q, int((np.abs(q - before) > 0).any(axis=1).sum())
 
 
@@ -182,18 +192,23 @@ def _relax_checked(q: np.ndarray, held: np.ndarray, active: np.ndarray, nbrs: np
 
 
 def _regrow(q: np.ndarray, held: np.ndarray, nbrs: np.ndarray, folds: np.ndarray, centres: np.ndarray,
-            centres_b: np.ndarray, normals_b: np.ndarray, kinematics: tuple, checked, aimed) -> None:
+            centres_b: np.ndarray, normals_b: np.ndarray, kinematics: tuple, checked, aimed,
+            progress: Callable[[float], None]) -> None:
     """One branch per face: each connected part of the same-face graph re-grown (`_flood`) from the
     root, of five (the ends of its two principal axes and its middle), that leaves the fewest
     disagreeing neighbour pairs; the grown poses are checked (one that fails keeps its old pose)
-    and kept if the part then disagrees less than before. q (m, 6) in place."""
+    and kept if the part then disagrees less than before. q (m, 6) in place; progress gets the fraction of
+    SLDs whose part is done."""
     m = len(q)
     w = kinematics[0]
     has = nbrs < m
     rows = np.repeat(np.arange(m), nbrs.shape[1])[has.ravel()]
     _, labels = connected_components(coo_matrix((np.ones(len(rows)), (rows, nbrs[has])), shape=(m, m)),
                                      directed=False)
+    done = 0
     for ids in _grouped(labels):
+        progress(done / m)
+        done += len(ids)
         if len(ids) < 2 or held[ids].all():
             continue
         before = disagreements(q, nbrs, folds, w)[ids].sum()

@@ -39,6 +39,9 @@ from sldseg.core.robot.region_search import smooth_poses, solve_region
 from sldseg.core.robot.regions import pose_regions
 from sldseg.core.robot.task import TaskParams
 
+#: The share of `select_poses`'s progress that the search takes; the pose field takes the rest.
+SEARCH_SHARE = 0.5
+
 __all__ = ["STATUS_NAMES", "Discs", "PoseError", "Poses", "SolverParams", "Status", "aim_of", "select_poses",
            "within_reach"]
 
@@ -58,6 +61,11 @@ def select_poses(slds: object, robot: Robot, T_world_base: np.ndarray, environme
     `Poses`.
     """
     centres, normals = _check_slds(slds)
+    field_progress = None
+    if progress is not None and solver.field_sweeps:  # the search, then the field: about half each
+        whole = progress
+        progress = lambda f: whole(SEARCH_SHARE * f)  # noqa: E731
+        field_progress = lambda f: whole(SEARCH_SHARE + (1.0 - SEARCH_SHARE) * f)  # noqa: E731
     arm = robot.at(T_world_base)
     env = environment_points if isinstance(environment_points, Environment) else \
         Environment(environment_points, solver.octree_resolution)
@@ -114,7 +122,8 @@ def select_poses(slds: object, robot: Robot, T_world_base: np.ndarray, environme
             smooth_poses(q, st, np.argsort(rank[comp], kind="stable"), nbrs, centres[comp], normals[comp], aiming, band)
             q_out[comp] = q
     if solver.field_sweeps:
-        q_out[:, 0], _ = pose_field(centres, normals, q_out[:, 0], status == Status.OK, order, arm, env, task, solver)
+        q_out[:, 0], _ = pose_field(centres, normals, q_out[:, 0], status == Status.OK, order, arm, env, task, solver,
+                                    field_progress)
     standoff, angle = aim_of(arm, q_out[:, 0], centres, normals)
     return Poses(q_out[:, 0].copy(), status, q_out, standoff, angle, order)
 
