@@ -3,7 +3,8 @@
 Scene: a 2,000-SLD girder section in front of the KR16-2 (web 1.3 m ahead, a top flange
 whose underside faces the robot's nozzle, a bottom flange facing up), 100k cloud points,
 all checks on (reach, stream, IK, joint limits, self-collision, octree clearance). One core.
-Prints SLDs/s with and without neighbour seeding and their ratio; the same girder with a plate
+Prints SLDs/s with and without neighbour seeding and their ratio, and without the pose field (the
+search alone) against with it, and the neighbour pairs beyond τq each leaves; the same girder with a plate
 0.3 m in front of a band of the web hiding about a fifth of the discs ("hidden": those fail,
 environment collision), its rate and the ratio hidden / all-ok (failures should cost at most
 about twice a success); each also with the pre-IK nozzle test switched off (answers identical)
@@ -92,6 +93,18 @@ def run(discs, robot, T, env, seeding: bool = True, repeats: int = 3, early_exit
     return len(discs.centres) / best, poses
 
 
+def beyond(poses, centres: np.ndarray, radius: float = 0.1) -> float:
+    """Share of posed neighbour pairs within radius (m) whose poses differ by more than Table 1's τq."""
+    from scipy.spatial import cKDTree
+
+    from sldseg.core.params import Params
+
+    pairs = cKDTree(centres).query_pairs(radius, output_type="ndarray")
+    pairs = pairs[poses.ok[pairs[:, 0]] & poses.ok[pairs[:, 1]]]
+    d = np.abs(poses.q[pairs[:, 0]] - poses.q[pairs[:, 1]])
+    return float((d > np.asarray(Params().tau_q)).any(axis=1).mean())
+
+
 def jumps(poses, centres: np.ndarray, radius: float, jump: float = 1.0) -> int:
     """Neighbour pairs (closer than radius) of posed SLDs whose poses move some joint by more than jump."""
     from scipy.spatial import cKDTree
@@ -158,13 +171,17 @@ def main() -> None:
     t = time.perf_counter()
     env = Environment(pts, SolverParams().octree_resolution)
     print(f"girder: {len(pts)} points, octree + KD-tree built in {1e3 * (time.perf_counter() - t):.0f} ms")
-    rates = {}
+    rates, posed = {}, {}
     for seeding in (True, False):
         rate, poses = run(discs, robot, T0, env, seeding)
-        rates[seeding] = rate
+        rates[seeding], posed[seeding] = rate, poses
         print(f"  seeding {'on ' if seeding else 'off'}: {len(discs.centres)} SLDs, "
               f"{rate:7.0f} SLDs/s  {poses.counts()}")
     print(f"  ratio on/off: {rates[True] / rates[False]:.2f}")
+    search_rate, search = run(discs, robot, T0, env, solver=SolverParams(field_sweeps=0))
+    print(f"  the search alone (no pose field): {search_rate:7.0f} SLDs/s; with the field / without: "
+          f"{rates[True] / search_rate:.2f}; neighbour pairs within 0.1 m beyond Table 1's τq: "
+          f"{100 * beyond(search, discs.centres):.1f} % without, {100 * beyond(posed[True], discs.centres):.1f} % with")
 
     hd, hpts = hidden()
     henv = Environment(hpts, SolverParams().octree_resolution)
