@@ -3,25 +3,28 @@
 Pose selection finds a valid pose per SLD, grown from neighbours, but each SLD's aim (stream
 direction and stand-off) is whatever the growth reached it with, so neighbours on one face can
 differ by more than the q graph's thresholds τq where nothing forces them to: 40 % of same-face
-neighbour pairs on the ribbed girder. This stage re-poses each SLD towards its same-face
-neighbours' poses, its aim free within the task's cone and stand-off, and keeps a new pose only
-when it agrees with more neighbours and passes every check pose selection applies.
+neighbour pairs on the ribbed girder. This stage re-poses each surface, its aims free within the
+task's cone and stand-off, and keeps a new pose only when it agrees with more neighbours and
+passes every check pose selection applies. W = 1/τq per joint (`SolverParams.field_weights`:
+Table 1's), so joint 6 (τ 120°) takes up the roll.
 
-A visit minimises ½ |W (q - q̄)|² subject to the stream line passing through the SLD centre (two
-equations; stand-off, tilt and the roll about the stream stay free), by Gauss-Newton on the
-constraint's linearisation (a 2 × 2 solve per step). q̄ is the mean of the neighbours' poses on
-the SLD's own branch (within `BRANCH` weighted units: a pose across a seam is another
-configuration, and the mean of the two would be neither) or, as a second proposal, on the branch
-across the seam, so that a seam moves to where fewer neighbours lie across it. W = 1/τq per joint
-(`SolverParams.field_weights`: Table 1's), so joint 6 (τ 120°) takes up the roll. A proposal is
-taken when it meets the task, lies within the joint limits and lowers the number of neighbours it
-differs from by more than W's thresholds (a thousandth of the summed squared weighted differences
-breaks ties).
+1. **One branch per surface** (`_regrow`): each connected surface is re-grown breadth-first from
+   the root, of five, whose unchecked growth (`_flood`) leaves the fewest disagreeing neighbours;
+   then grown again with every pose checked (`_grow_checked`), and kept if it disagrees less.
+2. **Relaxation** (`_relax`): sweeps move each pose towards the mean q̄ of its neighbours' on its
+   own branch (within `BRANCH` weighted units: a pose across a seam is another configuration, and
+   the mean of the two would be neither) or, as a second proposal, on the branch across the seam,
+   so that a seam moves to where fewer neighbours lie across it. A proposal is taken when it lowers
+   the number of neighbours beyond W's thresholds plus those across a fold more than `JUMP` away
+   (a thousandth of the summed squared weighted differences breaks ties).
 
-The sweeps are compiled (`chain.Chain`'s kinematics); the collision and stream checks are not, so
-they run once per changed SLD after the sweeps: an SLD whose new pose fails goes back to its last
-valid pose and is held there while the others relax again, up to `ROUNDS` times. Every pose
-returned has passed `check_pose`, `aim_ok` (by pinocchio) and the stream test.
+Each proposal is `_project`: min ½ |W (q - q̄)|² with the stream line through the SLD centre, the
+stand-off and incidence held at a bound (active set) where a step would leave them, joints within
+their limits, by Gauss-Newton on the constraints' linearisation. The growth and the sweeps are
+compiled (`chain.Chain`'s kinematics); the collision and stream checks are not, so they run on
+every changed pose: one that fails goes back to its last valid pose and is held there while the
+others relax again, up to `ROUNDS` times. Every pose returned has passed `check_pose`, `aim_ok` (by
+pinocchio) and the stream test.
 """
 
 from __future__ import annotations
@@ -169,8 +172,8 @@ def pose_field(centres: np.ndarray, normals: np.ndarray, q: np.ndarray, posed: n
 
 
 def _relax_checked(q: np.ndarray, held: np.ndarray, active: np.ndarray, nbrs: np.ndarray, folds: np.ndarray,
-                   order: np.ndarray,
-                   centres_b: np.ndarray, normals_b: np.ndarray, kinematics: tuple, sweeps: int, checked) -> None:
+                   order: np.ndarray, centres_b: np.ndarray, normals_b: np.ndarray, kinematics: tuple, sweeps: int,
+                   checked) -> None:
     """Rounds of `_relax` on q (m, 6) in place, each followed by `checked(i, pose)` of every changed
     pose: one that fails goes back to its last valid pose and is held (`held` (m,) bool, in place)."""
     m = len(q)
@@ -194,11 +197,10 @@ def _relax_checked(q: np.ndarray, held: np.ndarray, active: np.ndarray, nbrs: np
 def _regrow(q: np.ndarray, held: np.ndarray, nbrs: np.ndarray, folds: np.ndarray, centres: np.ndarray,
             centres_b: np.ndarray, normals_b: np.ndarray, kinematics: tuple, checked, aimed,
             progress: Callable[[float], None]) -> None:
-    """One branch per face: each connected part of the same-face graph re-grown (`_flood`) from the
-    root, of five (the ends of its two principal axes and its middle), that leaves the fewest
-    disagreeing neighbour pairs; the grown poses are checked (one that fails keeps its old pose)
-    and kept if the part then disagrees less than before. q (m, 6) in place; progress gets the fraction of
-    SLDs whose part is done."""
+    """One branch per surface: each connected part of the same-face graph re-grown (`_grow_checked`)
+    from the root, of five (the ends of its two principal axes and its middle), whose unchecked
+    growth (`_flood`) leaves the fewest disagreeing neighbours, and kept if the part then disagrees
+    less than before. q (m, 6) in place; progress gets the fraction of SLDs whose part is done."""
     m = len(q)
     w = kinematics[0]
     has = nbrs < m
@@ -222,7 +224,7 @@ def _regrow(q: np.ndarray, held: np.ndarray, nbrs: np.ndarray, folds: np.ndarray
         for root in sorted({*ends, ids[np.argmin(np.linalg.norm(x, axis=1))]}):
             if held[root]:
                 continue
-            grown, poses = _flood(q, held, nbrs, root, root, centres_b, normals_b, *kinematics)
+            grown, poses = _flood(q, held, nbrs, root, centres_b, normals_b, *kinematics)
             trial = q.copy()
             trial[grown] = poses
             e = disagreements(trial, nbrs, folds, w)[ids].sum()
@@ -238,7 +240,7 @@ def _regrow(q: np.ndarray, held: np.ndarray, nbrs: np.ndarray, folds: np.ndarray
 
 def _grow_checked(q: np.ndarray, held: np.ndarray, nbrs: np.ndarray, root: int, centres_b: np.ndarray,
                   normals_b: np.ndarray, kinematics: tuple, checked, aimed) -> None:
-    """`_flood` from root without merging, each grown pose checked before it seeds others; where the
+    """`_flood`'s growth from root, each grown pose checked before it seeds others; where the
     projected pose fails, `aimed(v, neighbour's pose)` tries the SLD's own candidate aims from the
     neighbour's pose; an SLD neither gives keeps its old pose and the growth goes round it.
     q (m, 6) in place."""
@@ -281,31 +283,31 @@ def _grouped(labels: np.ndarray) -> list[np.ndarray]:
 
 
 @numba.njit(cache=True)
-def _flood(q, held, nbrs, src, dst, centres, normals, w, lower, upper, rot, trans, axes, tool_r, tool_t, s_min,
+def _flood(q, held, nbrs, root, centres, normals, w, lower, upper, rot, trans, axes, tool_r, tool_t, s_min,
            s_max, cos_max, aim_tol):
-    """Poses re-grown from SLD src's branch into dst's side: dst first, then breadth-first every
-    neighbour that disagrees with the re-grown pose next to it (beyond W's thresholds), each pulled
-    to the mean of its re-grown neighbours from the nearest one's pose. Growth stops where the old
-    poses agree with the new and where a projection fails. Returns (ids (t,), poses (t, 6))."""
+    """Poses grown breadth-first from SLD root's over its surface (nbrs), checked only against the
+    task and the limits: each SLD pulled to the mean of its grown neighbours from the nearest one's
+    pose (`_project`); growth stops where a projection fails and at held SLDs. Returns (ids (t,),
+    poses (t, 6)), root first."""
     m, k = nbrs.shape
     w2 = w * w
     new = np.empty((m, 6))
     grown = np.zeros(m, dtype=np.bool_)
     queue = np.empty(m, dtype=np.int64)
-    x, ok = _project(q[src].copy(), q[src].copy(), centres[dst], normals[dst], w2, lower, upper, rot, trans, axes,
+    x, ok = _project(q[root].copy(), q[root].copy(), centres[root], normals[root], w2, lower, upper, rot, trans, axes,
                      tool_r, tool_t, s_min, s_max, cos_max, aim_tol)
     if not ok:
         return np.zeros(0, dtype=np.int64), np.zeros((0, 6))
-    new[dst] = _turned(x, q[src], lower, upper)
-    grown[dst] = True
-    queue[0] = dst
+    new[root] = _turned(x, q[root], lower, upper)
+    grown[root] = True
+    queue[0] = root
     head, tail = 0, 1
     while head < tail:
         u = queue[head]
         head += 1
         for t in range(k):
             v = nbrs[u, t]
-            if v >= m or grown[v] or held[v] or v == src:
+            if v >= m or grown[v] or held[v]:
                 continue
             qbar = new[u].copy()  # u need not be among v's nearest k
             count = 1
