@@ -176,3 +176,13 @@ def test_progress_covers_the_field_and_cancels_it(wall):
 
     with pytest.raises(Stop):
         select_poses(discs, robot, T, pts, progress=stop_in_the_field)
+
+
+def test_field_parameters_refuse_nonsense():
+    from sldseg.core.robot.poses import PoseError
+
+    for bad in (dict(field_sweeps=-1), dict(field_sweeps=1.5), dict(field_weights=(0.1,) * 5),
+                dict(field_weights=(0.1, 0.1, 0.1, 0.1, 0.1, 0.0)), dict(field_radius=0.0),
+                dict(field_angle=0.0), dict(field_angle=1.0, field_fold_angle=0.5), dict(field_fold_angle=4.0)):
+        with pytest.raises(PoseError):
+            SolverParams(**bad)

@@ -85,6 +85,7 @@ class SolverParams:
     a fold, to normals within `field_fold_angle`, the field keeps neighbours within 1 rad (no
     configuration change) instead."""
     field_fold_angle: float = math.radians(100.0)
+    """Normals further apart than this (rad) are the two faces of a plate, not a fold: no neighbours."""
     distinct_tolerance: float = 0.3
     """Two solutions are distinct when some joint differs by more than this (rad)."""
     octree_resolution: float = 0.02
@@ -108,6 +109,13 @@ class SolverParams:
             raise PoseError("n_fixed_seeds, max_attempts and n_azimuths must be at least 1")
         if any(not (0.0 <= t <= 1.0) for t in self.tilts) or not self.tilts:
             raise PoseError(f"tilts are fractions of max_angle in [0, 1], got {self.tilts!r}")
+        if not isinstance(self.field_sweeps, (int, np.integer)) or self.field_sweeps < 0:
+            raise PoseError(f"field_sweeps must be a non-negative integer, got {self.field_sweeps!r}")
+        if len(self.field_weights) != 6 or not all(w > 0 for w in self.field_weights):
+            raise PoseError(f"field_weights needs 6 positive joint differences (rad), got {self.field_weights!r}")
+        if not self.field_radius > 0 or not 0 < self.field_angle <= self.field_fold_angle <= math.pi:
+            raise PoseError("the pose field needs field_radius > 0 and 0 < field_angle <= field_fold_angle <= pi, "
+                            f"got {self.field_radius!r}, {self.field_angle!r}, {self.field_fold_angle!r}")
 
 
 @dataclass(frozen=True)

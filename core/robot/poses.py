@@ -17,6 +17,9 @@ seed set, over the candidate aims) once growth stops, and start new regions. Ful
 poses take the wrist equivalent nearest their neighbours, and a few sweeps of iterated
 conditional modes (`consistency.smooth`) re-pick poses that still jump.
 
+Last, `pose_field` re-poses each surface on one arm branch, its poses relaxed towards their
+neighbours' within the joint thresholds τq (`SolverParams.field_sweeps`; 0 leaves the search's).
+
 Cheap batched work comes first: a reach bound over all SLDs x candidates, then the stream
 test on the KD-tree. Only the survivors reach the per-SLD IK and coal checks.
 """
