@@ -99,25 +99,28 @@ def _first(nb: np.ndarray, keep: np.ndarray, k: int, m: int) -> np.ndarray:
     return np.where(np.take_along_axis(keep, rank, axis=1), np.take_along_axis(nb, rank, axis=1), m)
 
 
-def disagreements(q: np.ndarray, nbrs: np.ndarray, folds: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """(m,) per pose of q (m, 6): how many of its neighbours on its surface (nbrs (m, k), padded with
-    m) it differs from by more than weights (6,) in some joint, plus how many across a fold
-    (folds (m, k)) it differs from by more than `JUMP` (a configuration change), whole turns aside."""
-    return _over(q, nbrs, weights) + _over(q, folds, np.full(6, JUMP))
+def disagreements(q: np.ndarray, nbrs: np.ndarray, folds: np.ndarray, weights: np.ndarray,
+                  ids: np.ndarray | None = None) -> int:
+    """How many times a pose of q (m, 6) differs from a neighbour's on its surface (nbrs (m, k),
+    padded with m) by more than weights (6,) in some joint, plus from a neighbour's across a fold
+    (folds (m, k)) by more than `JUMP` (a configuration change), whole turns aside; counted over the
+    SLDs ids (all if None)."""
+    ids = np.arange(len(q)) if ids is None else ids
+    return _over(q, ids, nbrs[ids], weights) + _over(q, ids, folds[ids], np.full(6, JUMP))
 
 
-def _over(q: np.ndarray, nbrs: np.ndarray, limit: np.ndarray) -> np.ndarray:
+def _over(q: np.ndarray, ids: np.ndarray, nbrs: np.ndarray, limit: np.ndarray) -> int:
     m = len(q)
     has = nbrs < m
-    d = q[np.where(has, nbrs, 0)] - q[:, None, :]
+    d = q[np.where(has, nbrs, 0)] - q[ids, None, :]
     d = np.abs(d - 2 * math.pi * np.round(d / (2 * math.pi)))
-    return ((d > limit).any(axis=2) & has).sum(axis=1)
+    return int(((d > limit).any(axis=2) & has).sum())
 
 
 def pose_field(centres: np.ndarray, normals: np.ndarray, q: np.ndarray, posed: np.ndarray, order: np.ndarray,
                arm: PlacedRobot, env: Environment, task: TaskParams, solver: SolverParams,
-               progress: Callable[[float], None] | None = None) -> tuple[np.ndarray, int]:
-    """Poses (m, 6) rad re-chosen towards their same-face neighbours', and how many changed.
+               progress: Callable[[float], None] | None = None) -> np.ndarray:
+    """Poses (m, 6) rad re-chosen towards their same-face neighbours'.
 
     centres, normals (m, 3) world; q (m, 6) valid poses where `posed` (m,) bool (others are left
     as they are); SLDs are visited in `order` (m,). From `solver`: field_weights (the joint
@@ -130,7 +133,7 @@ def pose_field(centres: np.ndarray, normals: np.ndarray, q: np.ndarray, posed: n
     m, sweeps = len(q), solver.field_sweeps
     chain = Chain.of(arm.model, arm.tool_frame_id)
     if m == 0 or sweeps <= 0 or chain is None:
-        return q, 0
+        return q
     posed = np.asarray(posed, dtype=bool)
     nbrs, folds = field_neighbours(centres, normals, posed, solver.field_radius, solver.field_angle,
                                    solver.field_fold_angle)
@@ -158,7 +161,6 @@ def pose_field(centres: np.ndarray, normals: np.ndarray, q: np.ndarray, posed: n
                 return nearest_turns(x, seed, arm.lower, arm.upper)
         return None
 
-    before = q.copy()
     held = ~posed
     report = progress or (lambda f: None)
     report(0.0)
@@ -168,7 +170,7 @@ def pose_field(centres: np.ndarray, normals: np.ndarray, q: np.ndarray, posed: n
     _relax_checked(q, held, posed & (nbrs < m).any(axis=1), nbrs, folds, order, centres_b, normals_b, kinematics,
                    sweeps, checked)
     report(1.0)
-    return q, int((np.abs(q - before) > 0).any(axis=1).sum())
+    return q
 
 
 def _relax_checked(q: np.ndarray, held: np.ndarray, active: np.ndarray, nbrs: np.ndarray, folds: np.ndarray,
@@ -213,7 +215,7 @@ def _regrow(q: np.ndarray, held: np.ndarray, nbrs: np.ndarray, folds: np.ndarray
         done += len(ids)
         if len(ids) < 2 or held[ids].all():
             continue
-        before = disagreements(q, nbrs, folds, w)[ids].sum()
+        before = disagreements(q, nbrs, folds, w, ids)
         if before == 0:
             continue
         x = centres[ids] - centres[ids].mean(axis=0)
@@ -227,14 +229,14 @@ def _regrow(q: np.ndarray, held: np.ndarray, nbrs: np.ndarray, folds: np.ndarray
             grown, poses = _flood(q, held, nbrs, root, centres_b, normals_b, *kinematics)
             trial = q.copy()
             trial[grown] = poses
-            e = disagreements(trial, nbrs, folds, w)[ids].sum()
+            e = disagreements(trial, nbrs, folds, w, ids)
             if best is None or e < best[0]:
                 best = (e, grown, poses)
         if best is None or best[0] >= before:
             continue
         trial = q.copy()
         _grow_checked(trial, held, nbrs, best[1][0], centres_b, normals_b, kinematics, checked, aimed)
-        if disagreements(trial, nbrs, folds, w)[ids].sum() < before:
+        if disagreements(trial, nbrs, folds, w, ids) < before:
             q[ids] = trial[ids]
 
 
@@ -342,6 +344,18 @@ def _turned(x, ref, lower, upper):
         hi = math.floor((upper[j] - x[j]) / two_pi + 1e-12)
         out[j] = x[j] + two_pi * min(max(k, lo), hi)
     return out
+
+
+@numba.njit(cache=True)
+def _gather(q, row, qi, lower, upper, out):
+    """The poses of the neighbours in row (k,) (padded with len(q)) into out, each by whole turns
+    nearest qi (6,); returns how many."""
+    n = 0
+    for j in row:
+        if j < q.shape[0]:
+            out[n] = _turned(q[j], qi, lower, upper)
+            n += 1
+    return n
 
 
 @numba.njit(cache=True)
@@ -535,20 +549,10 @@ def _relax(q, held, active, nbrs, folds, order, centres, normals, w, lower, uppe
             if not active[i] or held[i]:
                 continue
             qi = q[i].copy()
-            r = 0
-            for t in range(k):
-                j = nbrs[i, t]
-                if j < m:
-                    Q[r] = _turned(q[j], qi, lower, upper)
-                    r += 1
+            r = _gather(q, nbrs[i], qi, lower, upper, Q)
             if r == 0:
                 continue
-            f = 0
-            for t in range(kf):
-                j = folds[i, t]
-                if j < m:
-                    F[f] = _turned(q[j], qi, lower, upper)
-                    f += 1
+            f = _gather(q, folds[i], qi, lower, upper, F)
             for t in range(r):
                 s = 0.0
                 for j in range(5):  # joint 6 is the roll: no branch of its own

@@ -125,8 +125,8 @@ def select_poses(slds: object, robot: Robot, T_world_base: np.ndarray, environme
             smooth_poses(q, st, np.argsort(rank[comp], kind="stable"), nbrs, centres[comp], normals[comp], aiming, band)
             q_out[comp] = q
     if solver.field_sweeps:
-        q_out[:, 0], _ = pose_field(centres, normals, q_out[:, 0], status == Status.OK, order, arm, env, task, solver,
-                                    field_progress)
+        q_out[:, 0] = pose_field(centres, normals, q_out[:, 0], status == Status.OK, order, arm, env, task, solver,
+                                 field_progress)
     standoff, angle = aim_of(arm, q_out[:, 0], centres, normals)
     return Poses(q_out[:, 0].copy(), status, q_out, standoff, angle, order)
 
