@@ -19,10 +19,10 @@ from scipy.spatial import cKDTree
 from sldseg.core.params import Params
 from sldseg.core.robot import pose_field as pf
 from sldseg.core.robot.chain import Chain
-from sldseg.core.robot.model import Robot, base_pose
+from sldseg.core.robot.model import Robot
 from sldseg.core.robot.poses import Discs, SolverParams, select_poses
 from sldseg.core.robot.task import TaskParams
-from tests.test_poses import _transform, _wall, assert_valid
+from tests.test_poses import assert_valid, plane_patch
 
 TASK = TaskParams()
 SEARCH = SolverParams(field_sweeps=0)
@@ -63,14 +63,9 @@ def test_a_chain_is_only_six_revolute_joints_in_series():
 
 @pytest.fixture(scope="module")
 def wall():
-    """A 0.8 m square wall 1.3 m in front of a robot off the world origin, discs 40 mm apart."""
-    rng = np.random.default_rng(0)
-    T = base_pose(2.0, -1.0, 0.5, math.radians(30.0))
-    pts_b = _wall(rng, 1.3, -0.6, 0.6, 0.1, 1.7)
-    ys, zs = np.meshgrid(np.arange(-0.4, 0.4001, 0.04), np.arange(0.5, 1.3001, 0.04))
-    c_b = np.c_[np.full(ys.size, 1.3), ys.ravel(), zs.ravel()]
-    discs = Discs(_transform(T, c_b), np.tile([-1.0, 0.0, 0.0], (len(c_b), 1)) @ T[:3, :3].T)
-    return Robot.default(), T, discs, _transform(T, pts_b)
+    """test_poses' 0.8 m square wall 1.3 m in front of a robot off the world origin, discs 40 mm apart."""
+    robot, T, discs, pts, _ = plane_patch()
+    return robot, T, discs, pts
 
 
 def test_projection_is_the_constrained_minimiser(wall):

@@ -53,7 +53,12 @@ def assert_valid(robot, T_world_base, poses, discs, points, task=TASK, clearance
 
 @pytest.fixture(scope="module")
 def plane_scene():
-    """A 0.8 m square wall patch 1.3 m in front of a robot whose base is not the world origin."""
+    return plane_patch()
+
+
+def plane_patch():
+    """A 0.8 m square wall patch 1.3 m in front of a robot whose base is not the world origin:
+    (robot, T_world_base, discs 40 mm apart, wall points, the discs' grid shape)."""
     rng = np.random.default_rng(0)
     T = base_pose(2.0, -1.0, 0.5, math.radians(30.0))
     pts_b = _wall(rng, 1.3, -0.6, 0.6, 0.1, 1.7)
